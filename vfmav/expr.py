@@ -1,0 +1,119 @@
+"""A whitelisted arithmetic expression language for mission files.
+
+Allowed: numbers, the variable ``t`` (when the caller allows it), ``pi``, the operators
+``+ - * / **``, unary ``+``/``-``, parentheses, and the functions
+``sin cos tan exp sqrt abs``. The text is parsed with :mod:`ast` and every node is checked
+against that list before anything is evaluated; nothing is ever passed to ``eval``.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+_FUNCS: dict[str, Callable[[float], float]] = {
+    "sin": math.sin,
+    "cos": math.cos,
+    "tan": math.tan,
+    "exp": math.exp,
+    "sqrt": math.sqrt,
+    "abs": abs,
+}
+_CONSTS = {"pi": math.pi}
+_BINOPS: dict[type[ast.operator], Callable[[float, float], float]] = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+MAX_LENGTH = 500
+
+
+class ExpressionError(ValueError):
+    """An expression uses something outside the whitelist, or cannot be evaluated."""
+
+
+def _check(node: ast.AST, allow_t: bool) -> None:
+    if isinstance(node, ast.Expression):
+        _check(node.body, allow_t)
+    elif isinstance(node, ast.Constant):
+        if isinstance(node.value, bool) or not isinstance(node.value, int | float):
+            raise ExpressionError(f"only numbers are allowed, not {node.value!r}")
+    elif isinstance(node, ast.Name):
+        if node.id == "t" and allow_t:
+            return
+        if node.id not in _CONSTS:
+            allowed = "t, pi" if allow_t else "pi"
+            raise ExpressionError(f"unknown name {node.id!r} (allowed: {allowed})")
+    elif isinstance(node, ast.BinOp):
+        if type(node.op) not in _BINOPS:
+            raise ExpressionError(f"operator {type(node.op).__name__} is not allowed")
+        _check(node.left, allow_t)
+        _check(node.right, allow_t)
+    elif isinstance(node, ast.UnaryOp):
+        if not isinstance(node.op, ast.UAdd | ast.USub):
+            raise ExpressionError(f"operator {type(node.op).__name__} is not allowed")
+        _check(node.operand, allow_t)
+    elif isinstance(node, ast.Call):
+        if not isinstance(node.func, ast.Name) or node.func.id not in _FUNCS:
+            raise ExpressionError("only the functions sin cos tan exp sqrt abs may be called")
+        if len(node.args) != 1 or node.keywords:
+            raise ExpressionError(f"{node.func.id}() takes exactly one argument")
+        _check(node.args[0], allow_t)
+    else:
+        raise ExpressionError(f"{type(node).__name__} is not allowed in an expression")
+
+
+def _eval(node: ast.AST, t: float) -> float:
+    if isinstance(node, ast.Constant):
+        assert isinstance(node.value, int | float)  # checked by _check
+        return float(node.value)
+    if isinstance(node, ast.Name):
+        return t if node.id == "t" else _CONSTS[node.id]
+    if isinstance(node, ast.BinOp):
+        return _BINOPS[type(node.op)](_eval(node.left, t), _eval(node.right, t))
+    if isinstance(node, ast.UnaryOp):
+        v = _eval(node.operand, t)
+        return -v if isinstance(node.op, ast.USub) else v
+    assert isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+    return float(_FUNCS[node.func.id](_eval(node.args[0], t)))
+
+
+@dataclass(frozen=True)
+class Expression:
+    """A checked expression of ``t``; call it to evaluate."""
+
+    text: str
+    _tree: ast.expr
+
+    def __call__(self, t: float) -> float:
+        try:
+            value = _eval(self._tree, t)
+        except (ArithmeticError, ValueError) as exc:
+            raise ExpressionError(f"{self.text!r} cannot be evaluated at t={t}: {exc}") from exc
+        if not math.isfinite(value):
+            raise ExpressionError(f"{self.text!r} is not finite at t={t}")
+        return value
+
+
+def parse(text: str, allow_t: bool = True) -> Expression:
+    """Parse and check ``text``; raise :class:`ExpressionError` naming what is not allowed."""
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"expression longer than {MAX_LENGTH} characters")
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise ExpressionError(f"{text!r} is not a valid expression ({exc.msg})") from None
+    _check(tree, allow_t)
+    expression = Expression(text, tree.body)
+    if not allow_t:
+        expression(0.0)  # constants are checked for finiteness now
+    return expression
+
+
+def constant(text: str) -> float:
+    """Evaluate a constant expression such as ``2*sqrt(0.1)``."""
+    return parse(text, allow_t=False)(0.0)

@@ -1,0 +1,223 @@
+"""The virtual force guidance law (paper eqs. 3-7 and 19), as a pure function.
+
+Frame and signs follow :mod:`vfmav` (NED works unchanged: lateral = right, omega > 0 turns
+right). The vehicle is treated as a unit mass pulled by
+
+* the spring ``Ft = k (P - V)`` toward the reference point P,
+* the drag ``Fd = -c (vV - vP)`` on the velocity relative to P,
+* the centripetal force ``Fc`` (only while ``centripetal`` is on and omega_r != 0), either the
+  paper's ``vT**2 / l`` toward the reference centre O, or (``feedforward:
+  reference-acceleration``, an option beyond the paper) the reference's own acceleration
+  ``v_r omega_r`` along its normal plus ``dv_r/dt`` along its tangent,
+* the obstacle force ``Fo`` of eqs. 17-18 (see :mod:`vfmav.obstacle`), lateral only.
+
+The command is ``v_cmd = v + dT Ff`` and ``omega_cmd = (Fl + Fo) / v``. Two guards stand in
+for the singularities, each with a stated fallback:
+
+* ``v -> 0``: the division uses ``max(|v|, |F| dT, turn_speed_floor)`` instead of ``v``: below
+  the speed the force itself would add in one period, the heading turns by at most about
+  ``asin(Fl/|F|)`` per period toward the force (a vehicle stopped facing away from its
+  reference turns toward it instead of being commanded an unbounded rate);
+* ``omega_r -> 0`` (``r -> infinity``): below :data:`MIN_REF_YAW_RATE_RAD_S` the paper's Fc
+  is zero, as eq. 4 says for omega_r = 0; a vehicle at the centre O (``l -> 0``) gets no Fc.
+
+Vehicle limits are applied once, at the end, by :meth:`Limits.apply`, and reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+from vfmav.obstacle import AvoidanceParams, ObstacleForce, repulsion
+
+MIN_REF_YAW_RATE_RAD_S = 1e-9
+"""Below this |omega_r| the reference radius is taken as infinite (no centripetal force)."""
+MIN_CENTRE_DISTANCE_M = 1e-6
+"""Closer than this to the reference centre O the paper's Fc is undefined and taken as 0."""
+
+Feedforward = Literal["paper", "reference-acceleration"]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Where the vehicle is: NED position (m), heading (rad), forward speed (m/s).
+
+    ``course_rad`` is the direction of the velocity used for the drag term; it defaults to the
+    heading (the paper's case).
+    """
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_m_s: float
+    course_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ReferencePoint:
+    """The reference point P with its heading, speed, yaw rate and speed rate."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_m_s: float
+    yaw_rate_rad_s: float
+    accel_m_s2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class VFGains:
+    """Gains of the law.
+
+    k: spring constant (1/s^2, > 0). c: drag coefficient (1/s, > 0); c >= 2 sqrt(k) gives no
+    overshoot on a line. centripetal: use Fc. feedforward: which Fc. turn_speed_floor_m_s: the
+    least speed the yaw-rate division uses (m/s, > 0).
+    """
+
+    k: float = 0.1
+    c: float = 2.0 * math.sqrt(0.1)
+    centripetal: bool = True
+    feedforward: Feedforward = "paper"
+    turn_speed_floor_m_s: float = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class Saturation:
+    """Which limits bound the command in one step."""
+
+    speed_low: bool = False
+    speed_high: bool = False
+    accel: bool = False
+    yaw_rate: bool = False
+
+    @property
+    def any(self) -> bool:
+        return self.speed_low or self.speed_high or self.accel or self.yaw_rate
+
+
+NO_SATURATION = Saturation()
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Vehicle limits, applied once to every command. Infinite = no limit."""
+
+    speed_min_m_s: float = 0.0
+    speed_max_m_s: float = math.inf
+    yaw_rate_max_rad_s: float = math.inf
+    accel_max_m_s2: float = math.inf
+
+    def apply(
+        self, speed_m_s: float, yaw_rate_rad_s: float, current_speed_m_s: float, dt_s: float
+    ) -> tuple[float, float, Saturation]:
+        """Clamp a raw command; return (speed, yaw rate, what bound)."""
+        v = speed_m_s
+        accel = False
+        dv_max = self.accel_max_m_s2 * dt_s
+        if v > current_speed_m_s + dv_max:
+            v, accel = current_speed_m_s + dv_max, True
+        elif v < current_speed_m_s - dv_max:
+            v, accel = current_speed_m_s - dv_max, True
+        low = v < self.speed_min_m_s
+        high = v > self.speed_max_m_s
+        v = min(max(v, self.speed_min_m_s), self.speed_max_m_s)
+        w_max = self.yaw_rate_max_rad_s
+        sat_w = abs(yaw_rate_rad_s) > w_max
+        w = max(-w_max, min(w_max, yaw_rate_rad_s))
+        if not (low or high or accel or sat_w):
+            return v, w, NO_SATURATION
+        return v, w, Saturation(low, high, accel and not (low or high), sat_w)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What to send (speed, yaw rate) and how it was made."""
+
+    speed_m_s: float
+    yaw_rate_rad_s: float
+    raw_speed_m_s: float
+    raw_yaw_rate_rad_s: float
+    saturation: Saturation
+    spring: tuple[float, float] = (0.0, 0.0)
+    drag: tuple[float, float] = (0.0, 0.0)
+    centripetal: tuple[float, float] = (0.0, 0.0)
+    force_forward: float = 0.0
+    force_lateral: float = 0.0
+    obstacle: ObstacleForce | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def saturated(self) -> bool:
+        return self.saturation.any
+
+
+def centripetal_force(
+    state: VehicleState, ref: ReferencePoint, vx: float, vy: float, mode: Feedforward
+) -> tuple[float, float]:
+    """Fc in the world frame for vehicle velocity (vx, vy)."""
+    w_r = ref.yaw_rate_rad_s
+    if mode == "reference-acceleration":
+        c, s = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
+        a_n = ref.speed_m_s * w_r
+        a_t = ref.accel_m_s2
+        return a_t * c - a_n * s, a_t * s + a_n * c
+    if abs(w_r) < MIN_REF_YAW_RATE_RAD_S:
+        return 0.0, 0.0
+    r = ref.speed_m_s / abs(w_r)
+    side = ref.heading_rad + math.copysign(math.pi / 2.0, w_r)
+    ox = ref.x_m + r * math.cos(side)
+    oy = ref.y_m + r * math.sin(side)
+    dx, dy = ox - state.x_m, oy - state.y_m
+    dist = math.hypot(dx, dy)
+    if dist < MIN_CENTRE_DISTANCE_M:
+        return 0.0, 0.0
+    ux, uy = dx / dist, dy / dist
+    v_t = -vx * uy + vy * ux  # velocity component normal to V->O
+    magnitude = v_t * v_t / dist
+    return magnitude * ux, magnitude * uy
+
+
+def guide(
+    state: VehicleState,
+    ref: ReferencePoint,
+    gains: VFGains,
+    dt_s: float,
+    limits: Limits,
+    obstacle_points: Sequence[tuple[float, float]] = (),
+    avoidance: AvoidanceParams | None = None,
+) -> Command:
+    """One step of the law: forces, raw command, then limits (once)."""
+    psi = state.heading_rad
+    fx, fy = math.cos(psi), math.sin(psi)
+    v = state.speed_m_s
+    course = psi if state.course_rad is None else state.course_rad
+    vx, vy = v * math.cos(course), v * math.sin(course)
+    ref_c, ref_s = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
+
+    k, c = gains.k, gains.c
+    ft = (k * (ref.x_m - state.x_m), k * (ref.y_m - state.y_m))
+    fd = (-c * (vx - ref.speed_m_s * ref_c), -c * (vy - ref.speed_m_s * ref_s))
+    fc = (
+        centripetal_force(state, ref, vx, vy, gains.feedforward)
+        if gains.centripetal
+        else (0.0, 0.0)
+    )
+    total_x = ft[0] + fd[0] + fc[0]
+    total_y = ft[1] + fd[1] + fc[1]
+    f_fwd = total_x * fx + total_y * fy
+    f_lat = -total_x * fy + total_y * fx
+
+    obstacle: ObstacleForce | None = None
+    f_obs = 0.0
+    if avoidance is not None and obstacle_points:
+        obstacle = repulsion(obstacle_points, avoidance)
+        f_obs = obstacle.lateral_force
+
+    divisor = max(abs(v), math.hypot(total_x, total_y) * dt_s, gains.turn_speed_floor_m_s)
+    raw_v = v + dt_s * f_fwd
+    raw_w = math.copysign(1.0, v if v != 0.0 else 1.0) * (f_lat + f_obs) / divisor
+    speed, yaw_rate, sat = limits.apply(raw_v, raw_w, v, dt_s)
+    return Command(speed, yaw_rate, raw_v, raw_w, sat, ft, fd, fc, f_fwd, f_lat, obstacle)

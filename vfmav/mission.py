@@ -1,0 +1,429 @@
+"""Mission files: YAML mapped 1:1 onto frozen dataclasses, every error naming file and field.
+
+Numbers may be written as constant expressions of the whitelist in :mod:`vfmav.expr`
+(``c: 2*sqrt(0.1)``, ``heading_rad: pi/2``); a segment's ``yaw_rate_rad_s`` may be an
+expression of the mission time ``t``. ``.inf`` means "no limit" where a field allows it.
+Unknown keys, wrong types, out-of-range values and bad expressions raise
+:class:`MissionError`, whose text is one line: ``FILE: dotted.field: what is wrong``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from vfmav import expr
+
+
+class MissionError(ValueError):
+    """A mission file is wrong; ``str()`` is one line naming the file and field."""
+
+    def __init__(self, source: str, where: str, message: str) -> None:
+        self.source, self.where, self.message = source, where, message
+        location = f"{source}: {where}" if where else source
+        super().__init__(f"{location}: {message}")
+
+
+def num(
+    default: float,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    inf: bool = False,
+    doc: str = "",
+) -> Any:
+    """A float field with its range (and whether .inf is allowed)."""
+    return field(
+        default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open, "inf": inf, "doc": doc}
+    )
+
+
+# -- the schema ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PoseSpec:
+    """A pose in the mission frame (NED): x north (m), y east (m), heading from north (rad)."""
+
+    x_m: float = num(0.0)
+    y_m: float = num(0.0)
+    heading_rad: float = num(0.0)
+
+
+@dataclass(frozen=True)
+class SegmentSpec:
+    """Eq. 2 over ``duration_s``: speed (m/s) and omega_r (rad/s, a number or f(t)).
+
+    The last segment may leave ``duration_s`` out: it then lasts to the end of the mission."""
+
+    duration_s: float | None = num(None, 0.0, 1e6, lo_open=True)  # type: ignore[arg-type]
+    speed_m_s: float = num(1.0, 0.0, 1000.0)
+    yaw_rate_rad_s: expr.Expression = field(default_factory=lambda: expr.parse("0"))
+
+
+@dataclass(frozen=True)
+class CircleSpec:
+    centre_m: tuple[float, float] = (0.0, 0.0)
+    radius_m: float = num(1.0, 0.0, 1e7, lo_open=True)
+    clockwise: bool = True
+    start_angle_rad: float = num(0.0)
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """What to track. ``mode: trajectory`` tracks Sr(t) (shape must be ``curve``);
+    ``mode: path`` follows the closest point of a curve, waypoint list or circle."""
+
+    mode: Literal["trajectory", "path"] = "trajectory"
+    shape: Literal["curve", "waypoints", "circle"] = "curve"
+    start: PoseSpec = PoseSpec()
+    segments: tuple[SegmentSpec, ...] = ()
+    waypoints_m: tuple[tuple[float, float], ...] = ()
+    corner_radius_m: float = num(0.0, 0.0, 1e6)
+    speed_m_s: float = num(0.0, 0.0, 1000.0)
+    circle: CircleSpec | None = None
+    spacing_m: float = num(0.5, 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class VehicleStartSpec:
+    x_m: float = num(0.0)
+    y_m: float = num(0.0)
+    heading_rad: float = num(0.0)
+    speed_m_s: float = num(0.0, -1000.0, 1000.0)
+
+
+@dataclass(frozen=True)
+class LimitsSpec:
+    speed_min_m_s: float = num(0.0, -1000.0, 1000.0)
+    speed_max_m_s: float = num(math.inf, 0.0, inf=True)
+    yaw_rate_max_rad_s: float = num(math.inf, 0.0, lo_open=True, inf=True)
+    accel_max_m_s2: float = num(math.inf, 0.0, lo_open=True, inf=True)
+
+
+@dataclass(frozen=True)
+class LagsSpec:
+    speed_tau_s: float = num(0.0, 0.0, 100.0)
+    yaw_rate_tau_s: float = num(0.0, 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    start: VehicleStartSpec = VehicleStartSpec()
+    limits: LimitsSpec = LimitsSpec()
+    lags: LagsSpec = LagsSpec()
+
+
+@dataclass(frozen=True)
+class NLGLSpec:
+    l1_m: float = num(120.0, 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PurePursuitSpec:
+    lookahead_m: float = num(40.0, 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True)
+class GuidanceSpec:
+    law: Literal["vf", "nlgl", "pure-pursuit"] = "vf"
+    k: float = num(0.1, 0.0, 1e6, lo_open=True)
+    c: float = num(2.0 * math.sqrt(0.1), 0.0, 1e6, lo_open=True)
+    centripetal: bool = True
+    feedforward: Literal["paper", "reference-acceleration"] = "paper"
+    turn_speed_floor_m_s: float = num(0.1, 0.0, 100.0, lo_open=True)
+    nlgl: NLGLSpec = NLGLSpec()
+    pure_pursuit: PurePursuitSpec = PurePursuitSpec()
+
+
+@dataclass(frozen=True)
+class ScannerSpec:
+    fov_rad: float = num(math.pi, 0.0, 2.0 * math.pi, lo_open=True)
+    beams: int = 181
+    range_m: float = num(200.0, 0.0, 1e5, lo_open=True)
+
+
+@dataclass(frozen=True)
+class AvoidanceSpec:
+    enabled: bool = False
+    k_o: float = num(10.0, 0.0, 1e6, lo_open=True)
+    d_saf_m: float = num(5.0, 0.0, 1e5)
+    scanner: ScannerSpec = ScannerSpec()
+
+
+@dataclass(frozen=True)
+class PolygonSpec:
+    vertices_m: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """Exactly one of ``circle`` or ``polygon``."""
+
+    circle: CircleSpec | None = None
+    polygon: PolygonSpec | None = None
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    rate_hz: float = num(50.0, 0.0, 1000.0, lo_open=True)
+    duration_s: float = num(90.0, 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str = "mission"
+    description: str = ""
+    reference: ReferenceSpec = ReferenceSpec()
+    vehicle: VehicleSpec = VehicleSpec()
+    guidance: GuidanceSpec = GuidanceSpec()
+    avoidance: AvoidanceSpec = AvoidanceSpec()
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    sim: SimSpec = SimSpec()
+    source: str = field(default="<mission>", metadata={"internal": True})
+
+
+# -- the loader ----------------------------------------------------------------------------
+def _type_name(value: object) -> str:
+    return "null" if value is None else type(value).__name__
+
+
+class _Loader:
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, where: str, message: str) -> MissionError:
+        return MissionError(self.source, where, message)
+
+    def number(self, value: object, where: str, meta: Mapping[str, Any]) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float | str):
+            raise self.fail(where, f"expected a number, got {_type_name(value)}")
+        if isinstance(value, str):
+            try:
+                x = expr.constant(value)
+            except expr.ExpressionError as exc:
+                raise self.fail(where, str(exc)) from None
+        else:
+            x = float(value)
+        if math.isnan(x):
+            raise self.fail(where, "must be a number, not NaN")
+        if math.isinf(x) and not (meta.get("inf") and x > 0):
+            raise self.fail(where, "must be finite")
+        lo, hi = meta.get("lo"), meta.get("hi")
+        if lo is not None and (x <= lo if meta.get("lo_open") else x < lo):
+            raise self.fail(
+                where, f"must be {'>' if meta.get('lo_open') else '>='} {lo:g} (got {x:g})"
+            )
+        if hi is not None and x > hi:
+            raise self.fail(where, f"must be <= {hi:g} (got {x:g})")
+        return x
+
+    def value(self, tp: Any, value: object, where: str, meta: Mapping[str, Any]) -> Any:
+        origin = typing.get_origin(tp)
+        if origin in (types.UnionType, typing.Union):
+            members = [a for a in typing.get_args(tp) if a is not type(None)]
+            if value is None:
+                return None
+            return self.value(members[0], value, where, meta)
+        if origin is Literal:
+            choices = typing.get_args(tp)
+            if value not in choices:
+                raise self.fail(
+                    where, f"must be one of {', '.join(map(str, choices))} (got {value!r})"
+                )
+            return value
+        if origin is tuple:
+            args = typing.get_args(tp)
+            if not isinstance(value, list | tuple):
+                raise self.fail(where, f"expected a list, got {_type_name(value)}")
+            if len(args) == 2 and args[1] is Ellipsis:
+                return tuple(
+                    self.value(args[0], v, f"{where}[{i}]", {}) for i, v in enumerate(value)
+                )
+            if len(value) != len(args):
+                raise self.fail(where, f"expected {len(args)} values, got {len(value)}")
+            return tuple(
+                self.value(a, v, f"{where}[{i}]", {})
+                for i, (a, v) in enumerate(zip(args, value, strict=True))
+            )
+        if tp is float:
+            return self.number(value, where, meta)
+        if tp is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise self.fail(where, f"expected a whole number, got {_type_name(value)}")
+            return value
+        if tp is bool:
+            if not isinstance(value, bool):
+                raise self.fail(where, f"expected true or false, got {_type_name(value)}")
+            return value
+        if tp is str:
+            if not isinstance(value, str):
+                raise self.fail(where, f"expected text, got {_type_name(value)}")
+            return value
+        if tp is expr.Expression:
+            if isinstance(value, bool) or not isinstance(value, int | float | str):
+                raise self.fail(
+                    where, f"expected a number or an expression of t, got {_type_name(value)}"
+                )
+            try:
+                parsed = expr.parse(str(value))
+                parsed(0.0)
+            except expr.ExpressionError as exc:
+                raise self.fail(where, str(exc)) from None
+            return parsed
+        if dataclasses.is_dataclass(tp):
+            return self.record(typing.cast(type, tp), value, where)
+        raise TypeError(f"unsupported schema type {tp!r}")  # a bug in the schema, not input
+
+    def record(self, cls: type, value: object, where: str) -> Any:
+        if value is None:
+            value = {}
+        if not isinstance(value, Mapping):
+            raise self.fail(where or "(top level)", f"expected a mapping, got {_type_name(value)}")
+        hints = typing.get_type_hints(cls)
+        fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+        for key in value:
+            if key not in fields:
+                known = ", ".join(fields)
+                raise self.fail(
+                    f"{where}.{key}" if where else str(key), f"unknown key (known: {known})"
+                )
+        kwargs = {}
+        for name, f in fields.items():
+            if name in value:
+                path = f"{where}.{name}" if where else name
+                kwargs[name] = self.value(hints[name], value[name], path, f.metadata)
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:  # a check in __post_init__
+            raise self.fail(where, str(exc)) from None
+
+
+def set_dotted(data: dict[str, Any], dotted: str, raw: str) -> None:
+    """Apply ``--set dotted.key=value``; the value is read as a YAML scalar."""
+    try:
+        value = yaml.safe_load(raw) if raw != "" else ""
+    except yaml.YAMLError:
+        value = raw
+    parts = dotted.split(".")
+    node: Any = data
+    for part in parts[:-1]:
+        if isinstance(node, list):
+            node = node[int(part)]
+            continue
+        node = node.setdefault(part, {})
+        if node is None:
+            node = {}
+    last = parts[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def load(path: str | Path, overrides: Sequence[str] = ()) -> Mission:
+    """Read, apply ``key=value`` overrides, validate. Raises :class:`MissionError`."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError(source, "", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f"line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise MissionError(source, at, f"bad YAML: {problem}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise MissionError(source, "", "expected a mapping at the top level")
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise MissionError(source, "--set", f"expected dotted.key=value, got {item!r}")
+        try:
+            set_dotted(data, key, raw)
+        except (AttributeError, IndexError, ValueError, TypeError):
+            raise MissionError(
+                source, key, "cannot be set (no such place in the mission)"
+            ) from None
+    return from_dict(data, source)
+
+
+def from_dict(data: Mapping[str, Any], source: str = "<mission>") -> Mission:
+    loader = _Loader(source)
+    mission: Mission = loader.record(Mission, data, "")
+    mission = dataclasses.replace(mission, source=source)
+    _check(mission, loader)
+    return mission
+
+
+def _check(m: Mission, loader: _Loader) -> None:
+    """Cross-field checks, each naming the field it is about."""
+    ref = m.reference
+    if ref.mode == "trajectory" and ref.shape != "curve":
+        raise loader.fail("reference.shape", "a trajectory must be a curve (give segments)")
+    if ref.shape == "curve":
+        if not ref.segments:
+            raise loader.fail("reference.segments", "a curve needs at least one segment")
+        t0 = 0.0
+        for i, seg in enumerate(ref.segments):
+            if seg.duration_s is None and i != len(ref.segments) - 1:
+                raise loader.fail(
+                    f"reference.segments[{i}].duration_s",
+                    "only the last segment may leave its duration out",
+                )
+            if seg.duration_s is None and t0 >= m.sim.duration_s:
+                raise loader.fail(
+                    f"reference.segments[{i}].duration_s",
+                    f"left out, but the segments before it already fill "
+                    f"sim.duration_s ({m.sim.duration_s:g} s)",
+                )
+            t1 = t0 + (seg.duration_s if seg.duration_s is not None else m.sim.duration_s - t0)
+            try:
+                for t in (t0, 0.5 * (t0 + t1), t1):
+                    seg.yaw_rate_rad_s(t)
+            except expr.ExpressionError as exc:
+                raise loader.fail(f"reference.segments[{i}].yaw_rate_rad_s", str(exc)) from None
+            t0 = t1
+        if all(seg.speed_m_s == 0.0 for seg in ref.segments):
+            raise loader.fail(
+                "reference.segments", "every segment has speed 0: the curve has no length"
+            )
+    elif ref.shape == "waypoints":
+        if len(ref.waypoints_m) < 2:
+            raise loader.fail(
+                "reference.waypoints_m", "a waypoint path needs at least two waypoints"
+            )
+        if ref.speed_m_s <= 0.0:
+            raise loader.fail("reference.speed_m_s", "must be > 0 for a waypoint path")
+    elif ref.shape == "circle":
+        if ref.circle is None:
+            raise loader.fail("reference.circle", "a circle path needs centre_m and radius_m")
+        if ref.speed_m_s <= 0.0:
+            raise loader.fail("reference.speed_m_s", "must be > 0 for a circle path")
+    lim = m.vehicle.limits
+    if lim.speed_min_m_s > lim.speed_max_m_s:
+        raise loader.fail("vehicle.limits.speed_min_m_s", "is above speed_max_m_s")
+    if not 1 <= m.avoidance.scanner.beams <= 10000:
+        raise loader.fail(
+            "avoidance.scanner.beams", f"must be 1..10000 (got {m.avoidance.scanner.beams})"
+        )
+    for i, ob in enumerate(m.obstacles):
+        if (ob.circle is None) == (ob.polygon is None):
+            raise loader.fail(f"obstacles[{i}]", "give exactly one of circle or polygon")
+        if ob.polygon is not None and len(ob.polygon.vertices_m) < 3:
+            raise loader.fail(
+                f"obstacles[{i}].polygon.vertices_m", "a polygon needs at least three vertices"
+            )
+    if m.sim.duration_s * m.sim.rate_hz > 5e7:
+        raise loader.fail("sim.duration_s", "too many steps (duration_s * rate_hz > 5e7)")

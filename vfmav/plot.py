@@ -1,0 +1,64 @@
+"""Figures of a run: map (north up, east right) and error over time. Needs matplotlib
+(the optional ``plot`` extra); :func:`available` says whether it is there."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path as FsPath
+
+import numpy as np
+
+from vfmav.guidance import Scenario
+from vfmav.runlog import RunLog
+from vfmav.world import Circle, Polygon
+
+
+def available() -> bool:
+    return importlib.util.find_spec("matplotlib") is not None
+
+
+def write(scenario: Scenario, log: RunLog, law: str, out: FsPath) -> None:
+    """Write the figure to ``out`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_map, ax_err) = plt.subplots(
+        1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1.3, 1]}
+    )
+    path = scenario.path
+    ax_map.plot(path.y, path.x, color="0.6", lw=1.5, label="reference")
+    ax_map.plot(log.column("y_m"), log.column("x_m"), color="C0", lw=1.2, label=f"vehicle ({law})")
+    ax_map.plot(log.column("y_m")[:1], log.column("x_m")[:1], "o", color="C0")
+    for ob in scenario.world.obstacles:
+        if isinstance(ob, Circle):
+            a = np.linspace(0.0, 2.0 * math.pi, 200)
+            ax_map.fill(
+                ob.centre_y_m + ob.radius_m * np.sin(a),
+                ob.centre_x_m + ob.radius_m * np.cos(a),
+                color="C3",
+                alpha=0.35,
+            )
+        elif isinstance(ob, Polygon):
+            v = np.asarray(ob.vertices)
+            ax_map.fill(v[:, 1], v[:, 0], color="C3", alpha=0.35)
+    ax_map.set_xlabel("east y (m)")
+    ax_map.set_ylabel("north x (m)")
+    ax_map.set_aspect("equal", adjustable="datalim")
+    ax_map.set_title(f"{scenario.mission.name}: map, north up")
+    ax_map.legend(loc="best")
+    ax_map.grid(alpha=0.3)
+    t = log.column("t_s")
+    ax_err.plot(t, log.column("tracking_error_m"), label="tracking error |p - p_ref|")
+    ax_err.plot(t, np.abs(log.column("cross_track_m")), label="|cross-track| (closest point)")
+    ax_err.set_yscale("symlog", linthresh=0.1)
+    ax_err.set_xlabel("t (s)")
+    ax_err.set_ylabel("m")
+    ax_err.set_title("errors")
+    ax_err.legend(loc="best")
+    ax_err.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,44 @@
+"""The offline closed loop: mission -> law -> vehicle model -> metrics. Pure but for nothing:
+no clock, no I/O (writing results is the CLI's job)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from vfmav import metrics
+from vfmav.guidance import Guidance, Scenario
+from vfmav.law import VehicleState
+from vfmav.runlog import RunLog
+
+
+@dataclass
+class SimResult:
+    scenario: Scenario
+    law: str
+    log: RunLog
+    metrics: dict[str, Any]
+
+
+def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
+    guidance = Guidance(scenario, law_name)
+    dt = scenario.dt_s
+    n_steps = round(scenario.duration_s / dt)
+    world, scanner = scenario.world, scenario.scanner
+    sense = scenario.avoidance is not None and bool(world.obstacles)
+    state = scenario.start
+    log = RunLog()
+    for n in range(n_steps + 1):
+        t = n * dt
+        vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
+        points = scanner.points(world, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
+        step = guidance.step(t, vs, points)
+        clearance = world.clearance(vs.x_m, vs.y_m) if world.obstacles else math.inf
+        log.append(t, vs, step, clearance)
+        if n < n_steps:
+            state = scenario.vehicle.step(
+                state, step.command.speed_m_s, step.command.yaw_rate_rad_s, dt
+            )
+    result = metrics.compute(log.series(bool(world.obstacles)), scenario.path)
+    return SimResult(scenario, guidance.law, log, result)
