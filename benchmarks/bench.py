@@ -64,8 +64,11 @@ def bench_closest() -> dict[str, float]:
     for a, b in zip(px[:k], py[:k], strict=True):
         path.closest_brute(a, b)
     brute = (time.perf_counter() - t0) / k * 1e6
-    return {"closest_point_windowed_us": windowed, "closest_point_brute_force_us": brute,
-            "closest_point_path_vertices": n}
+    return {
+        "closest_point_windowed_us": windowed,
+        "closest_point_brute_force_us": brute,
+        "closest_point_path_vertices": n,
+    }
 
 
 def bench_sim() -> dict[str, Any]:
@@ -80,8 +83,7 @@ def bench_sim() -> dict[str, Any]:
     for n in range(steps):
         vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
         st = g.step(n * scen.dt_s, vs)
-        state = scen.vehicle.step(state, st.command.speed_m_s, st.command.yaw_rate_rad_s,
-                                  scen.dt_s)
+        state = scen.vehicle.step(state, st.command.speed_m_s, st.command.yaw_rate_rad_s, scen.dt_s)
     loop = time.perf_counter() - t1
     nlgl = sim.run(scen, "nlgl").metrics["max_cross_track_m"]
     vf = result.metrics["max_cross_track_m"]
@@ -104,8 +106,11 @@ def main() -> None:
         import bench_mavlink
 
         figures.update(bench_mavlink.run())
-    print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()},
-                     indent=2))
+    print(
+        json.dumps(
+            {k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()}, indent=2
+        )
+    )
 
 
 if __name__ == "__main__":

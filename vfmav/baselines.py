@@ -86,13 +86,15 @@ def _pursue(
     speed_m_s: float,
     dt_s: float,
     limits: Limits,
+    previous_speed_m_s: float | None = None,
 ) -> Command:
     course = state.heading_rad if state.course_rad is None else state.course_rad
     eta = wrap_pi(math.atan2(ty - state.y_m, tx - state.x_m) - course)
     v = max(state.speed_m_s, MIN_SPEED_M_S)
     raw_w = 2.0 * v * math.sin(eta) / max(distance_m, 1e-6)
     raw_v = speed_m_s
-    sp, w, sat = limits.apply(raw_v, raw_w, state.speed_m_s, dt_s)
+    prev = state.speed_m_s if previous_speed_m_s is None else previous_speed_m_s
+    sp, w, sat = limits.apply(raw_v, raw_w, prev, dt_s)
     return Command(
         sp, w, raw_v, raw_w, sat, extra={"eta_rad": eta, "target_x_m": tx, "target_y_m": ty}
     )
@@ -105,9 +107,10 @@ def nlgl(
     params: NLGLParams,
     dt_s: float,
     limits: Limits,
+    previous_speed_m_s: float | None = None,
 ) -> Command:
     tx, ty = nlgl_target(path, match, state.x_m, state.y_m, params.l1_m)
-    return _pursue(state, tx, ty, params.l1_m, match.speed_m_s, dt_s, limits)
+    return _pursue(state, tx, ty, params.l1_m, match.speed_m_s, dt_s, limits, previous_speed_m_s)
 
 
 def pure_pursuit(
@@ -117,7 +120,8 @@ def pure_pursuit(
     params: PurePursuitParams,
     dt_s: float,
     limits: Limits,
+    previous_speed_m_s: float | None = None,
 ) -> Command:
     tx, ty = _point_at(path, match.s_m + params.lookahead_m)
     dist = math.hypot(tx - state.x_m, ty - state.y_m)
-    return _pursue(state, tx, ty, dist, match.speed_m_s, dt_s, limits)
+    return _pursue(state, tx, ty, dist, match.speed_m_s, dt_s, limits, previous_speed_m_s)

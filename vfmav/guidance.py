@@ -88,6 +88,8 @@ def build(m: Mission) -> Scenario:
             c.centre_m, c.radius_m, r.speed_m_s, c.clockwise, c.start_angle_rad, r.spacing_m
         )
     lim = m.vehicle.limits
+    if r.mode == "path":  # brake to a stop at the end of an open path
+        path = path.with_stop_at_end(lim.accel_max_m_s2)
     limits = law.Limits(
         lim.speed_min_m_s, lim.speed_max_m_s, lim.yaw_rate_max_rad_s, lim.accel_max_m_s2
     )
@@ -131,6 +133,11 @@ class Guidance:
         self._nlgl = NLGLParams(g.nlgl.l1_m)
         self._pp = PurePursuitParams(g.pure_pursuit.lookahead_m)
         self.limits = scenario.vehicle.limits
+        self.previous_speed_m_s: float | None = None  # for the acceleration limit
+
+    def reset(self) -> None:
+        """Forget the last command (after a pause, the limits start from the measured speed)."""
+        self.previous_speed_m_s = None
 
     def step(
         self,
@@ -144,11 +151,15 @@ class Guidance:
         match = self.cursor.closest(state.x_m, state.y_m)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
         ref = sc.trajectory.sample(t_s) if sc.trajectory is not None else match.reference()
+        prev = self.previous_speed_m_s
         if self.law == "vf":
-            cmd = law.guide(state, ref, sc.gains, dt, self.limits, obstacle_points, sc.avoidance)
+            cmd = law.guide(
+                state, ref, sc.gains, dt, self.limits, obstacle_points, sc.avoidance, prev
+            )
         elif self.law == "nlgl":
-            cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits)
+            cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits, prev)
         else:
-            cmd = pure_pursuit(state, sc.path, match, self._pp, dt, self.limits)
+            cmd = pure_pursuit(state, sc.path, match, self._pp, dt, self.limits, prev)
+        self.previous_speed_m_s = cmd.speed_m_s
         err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
         return Step(cmd, ref, match, err)

@@ -111,16 +111,20 @@ class Limits:
     accel_max_m_s2: float = math.inf
 
     def apply(
-        self, speed_m_s: float, yaw_rate_rad_s: float, current_speed_m_s: float, dt_s: float
+        self, speed_m_s: float, yaw_rate_rad_s: float, previous_speed_m_s: float, dt_s: float
     ) -> tuple[float, float, Saturation]:
-        """Clamp a raw command; return (speed, yaw rate, what bound)."""
+        """Clamp a raw command; return (speed, yaw rate, what bound).
+
+        The acceleration limit bounds the change from ``previous_speed_m_s``, the last speed
+        commanded (or the measured speed when there is none): a slew limit on the setpoint.
+        """
         v = speed_m_s
         accel = False
         dv_max = self.accel_max_m_s2 * dt_s
-        if v > current_speed_m_s + dv_max:
-            v, accel = current_speed_m_s + dv_max, True
-        elif v < current_speed_m_s - dv_max:
-            v, accel = current_speed_m_s - dv_max, True
+        if v > previous_speed_m_s + dv_max:
+            v, accel = previous_speed_m_s + dv_max, True
+        elif v < previous_speed_m_s - dv_max:
+            v, accel = previous_speed_m_s - dv_max, True
         low = v < self.speed_min_m_s
         high = v > self.speed_max_m_s
         v = min(max(v, self.speed_min_m_s), self.speed_max_m_s)
@@ -188,8 +192,12 @@ def guide(
     limits: Limits,
     obstacle_points: Sequence[tuple[float, float]] = (),
     avoidance: AvoidanceParams | None = None,
+    previous_speed_m_s: float | None = None,
 ) -> Command:
-    """One step of the law: forces, raw command, then limits (once)."""
+    """One step of the law: forces, raw command, then limits (once).
+
+    ``previous_speed_m_s`` is the last speed commanded, for the acceleration limit.
+    """
     psi = state.heading_rad
     fx, fy = math.cos(psi), math.sin(psi)
     v = state.speed_m_s
@@ -219,5 +227,6 @@ def guide(
     divisor = max(abs(v), math.hypot(total_x, total_y) * dt_s, gains.turn_speed_floor_m_s)
     raw_v = v + dt_s * f_fwd
     raw_w = math.copysign(1.0, v if v != 0.0 else 1.0) * (f_lat + f_obs) / divisor
-    speed, yaw_rate, sat = limits.apply(raw_v, raw_w, v, dt_s)
+    prev = v if previous_speed_m_s is None else previous_speed_m_s
+    speed, yaw_rate, sat = limits.apply(raw_v, raw_w, prev, dt_s)
     return Command(speed, yaw_rate, raw_v, raw_w, sat, ft, fd, fc, f_fwd, f_lat, obstacle)

@@ -146,6 +146,7 @@ class ClosestPoint:
     """A closest-point match: segment index, arc length, point, heading, curvature, distance.
 
     ``cross_track_m`` is signed: positive when the vehicle is to the right of the path.
+    ``at_end``: the match is the end of an open path (its speed and yaw rate are then 0).
     """
 
     index: int
@@ -157,6 +158,7 @@ class ClosestPoint:
     speed_m_s: float
     distance_m: float
     cross_track_m: float
+    at_end: bool = False
 
     def reference(self) -> ReferencePoint:
         """The path-following reference point (paper Sec. 3.3): the closest point."""
@@ -200,6 +202,16 @@ class Path:
         self._inv: list[float] = inv.tolist()
         self.n_segments = len(dx)
 
+    def with_stop_at_end(self, decel_m_s2: float) -> Path:
+        """The same path with its speed capped so a vehicle braking at ``decel_m_s2`` stops
+        at the end (an open path only): ``v(s) <= sqrt(2 a (L - s))``."""
+        if self.closed or not math.isfinite(decel_m_s2):
+            return self
+        cap = np.sqrt(2.0 * decel_m_s2 * np.maximum(self.length_m - self.s, 0.0))
+        return Path(
+            self.x, self.y, self.heading, self.curvature, np.minimum(self.speed, cap), self.closed
+        )
+
     def __len__(self) -> int:
         return len(self.x)
 
@@ -224,7 +236,10 @@ class Path:
         s = b * sl[j] + u * sl[j + 1]
         ex, ey = px - x, py - y
         cross = -ex * math.sin(h) + ey * math.cos(h)
-        return ClosestPoint(j, s, x, y, wrap_pi(h), k, v, math.hypot(ex, ey), cross)
+        at_end = not self.closed and j == self.n_segments - 1 and u >= 1.0
+        if at_end:  # past the end of an open path the reference is its end point, at rest
+            v = k = 0.0
+        return ClosestPoint(j, s, x, y, wrap_pi(h), k, v, math.hypot(ex, ey), cross, at_end)
 
     def closest_brute(self, px: float, py: float) -> ClosestPoint:
         """Global closest point by checking every segment (O(n), vectorised)."""
