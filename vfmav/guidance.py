@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from vfmav import law
 from vfmav.baselines import NLGLParams, PurePursuitParams, nlgl, pure_pursuit
+from vfmav.geo import Home, to_ned
 from vfmav.mission import Mission
 from vfmav.model import Lags, Unicycle, UnicycleState
 from vfmav.obstacle import AvoidanceParams
@@ -70,8 +71,16 @@ def build_world(m: Mission) -> World:
     return World(tuple(obs))
 
 
-def build(m: Mission) -> Scenario:
-    """Build a scenario; geometry that cannot be built raises ValueError naming the field."""
+def mission_home(m: Mission) -> Home:
+    h = m.sitl.home
+    return Home(h.lat_deg, h.lon_deg, h.alt_m)
+
+
+def build(m: Mission, home: Home | None = None) -> Scenario:
+    """Build a scenario; geometry that cannot be built raises ValueError.
+
+    ``home`` is the geodetic origin for waypoints given in degrees (the autopilot's, live;
+    ``sitl.home`` offline)."""
     r = m.reference
     trajectory: Trajectory | None = None
     if r.shape == "curve":
@@ -80,7 +89,10 @@ def build(m: Mission) -> Scenario:
         if r.mode == "path":
             trajectory = None
     elif r.shape == "waypoints":
-        path = waypoint_path(r.waypoints_m, r.corner_radius_m, r.speed_m_s, r.spacing_m)
+        points = r.waypoints_m or tuple(
+            to_ned(home or mission_home(m), lat, lon) for lat, lon in r.waypoints_deg
+        )
+        path = waypoint_path(points, r.corner_radius_m, r.speed_m_s, r.spacing_m)
     else:
         assert r.circle is not None
         c = r.circle

@@ -86,6 +86,9 @@ class ReferenceSpec:
     start: PoseSpec = PoseSpec()
     segments: tuple[SegmentSpec, ...] = ()
     waypoints_m: tuple[tuple[float, float], ...] = ()
+    waypoints_deg: tuple[tuple[float, float], ...] = ()
+    """Waypoints as (latitude, longitude) in degrees, projected about ``sitl.home`` offline
+    and about the autopilot's home (GPS_GLOBAL_ORIGIN) live."""
     corner_radius_m: float = num(0.0, 0.0, 1e6)
     speed_m_s: float = num(0.0, 0.0, 1000.0)
     circle: CircleSpec | None = None
@@ -178,6 +181,81 @@ class SimSpec:
 
 
 @dataclass(frozen=True)
+class HomeSpec:
+    """Geodetic origin of the local frame (deg, deg, m AMSL)."""
+
+    lat_deg: float = num(-35.363261, -90.0, 90.0)
+    lon_deg: float = num(149.165230, -180.0, 180.0)
+    alt_m: float = num(584.0, -1000.0, 10000.0)
+
+
+@dataclass(frozen=True)
+class DistanceSensorSpec:
+    """A DISTANCE_SENSOR: orientation 0-7 (45-degree steps clockwise from the nose)."""
+
+    orientation: int = 0
+    fov_rad: float = num(0.5236, 0.0, math.pi, lo_open=True)
+    min_m: float = num(0.2, 0.0, 600.0)
+    max_m: float = num(40.0, 0.0, 650.0, lo_open=True)
+    rate_hz: float = num(10.0, 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ObstacleScanSpec:
+    """An OBSTACLE_DISTANCE scan: ``bins`` (<= 72) of ``increment_deg`` from
+    ``angle_offset_deg`` (clockwise from the nose)."""
+
+    enabled: bool = True
+    bins: int = 72
+    increment_deg: float = num(2.5, 0.0, 90.0, lo_open=True)
+    angle_offset_deg: float = num(-90.0, -180.0, 180.0)
+    min_m: float = num(0.2, 0.0, 600.0)
+    max_m: float = num(200.0, 0.0, 650.0, lo_open=True)
+    rate_hz: float = num(10.0, 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Standard deviations of the noise on reported telemetry."""
+
+    position_m: float = num(0.0, 0.0, 100.0)
+    velocity_m_s: float = num(0.0, 0.0, 100.0)
+    heading_rad: float = num(0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class SitlSpec:
+    """The built-in SITL: home, sensors, noise, guided timeout, physics rate, seed."""
+
+    home: HomeSpec = HomeSpec()
+    distance_sensors: tuple[DistanceSensorSpec, ...] = ()
+    obstacle_distance: ObstacleScanSpec = ObstacleScanSpec()
+    noise: NoiseSpec = NoiseSpec()
+    guided_timeout_s: float = num(3.0, 0.0, 600.0, lo_open=True)
+    physics_rate_hz: float = num(400.0, 10.0, 5000.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    """The live service.
+
+    anchor: ``origin`` = the mission's coordinates are the autopilot's local NED;
+    ``start`` = the mission frame is placed at the vehicle's pose when the mission starts.
+    telemetry_rate_hz: the rate asked for the pose messages. stale_pose_s: a pose older than
+    this stops the vehicle. failsafe_mode: the mode asked for after a stop.
+    obstacle_expiry_s: sensor readings older than this are forgotten.
+    """
+
+    anchor: Literal["origin", "start"] = "origin"
+    telemetry_rate_hz: float = num(50.0, 1.0, 200.0)
+    stale_pose_s: float = num(0.5, 0.0, 10.0, lo_open=True)
+    failsafe_mode: Literal["HOLD", "MANUAL", "NONE"] = "HOLD"
+    obstacle_expiry_s: float = num(0.5, 0.0, 10.0, lo_open=True)
+    status_period_s: float = num(5.0, 0.1, 3600.0)
+
+
+@dataclass(frozen=True)
 class Mission:
     name: str = "mission"
     description: str = ""
@@ -187,6 +265,8 @@ class Mission:
     avoidance: AvoidanceSpec = AvoidanceSpec()
     obstacles: tuple[ObstacleSpec, ...] = ()
     sim: SimSpec = SimSpec()
+    sitl: SitlSpec = SitlSpec()
+    service: ServiceSpec = ServiceSpec()
     source: str = field(default="<mission>", metadata={"internal": True})
 
 
@@ -425,5 +505,22 @@ def _check(m: Mission, loader: _Loader) -> None:
             raise loader.fail(
                 f"obstacles[{i}].polygon.vertices_m", "a polygon needs at least three vertices"
             )
+    for i, ds in enumerate(m.sitl.distance_sensors):
+        if not 0 <= ds.orientation <= 7:
+            raise loader.fail(
+                f"sitl.distance_sensors[{i}].orientation",
+                f"must be 0..7 (45-degree steps clockwise from the nose), got {ds.orientation}",
+            )
+        if ds.min_m >= ds.max_m:
+            raise loader.fail(f"sitl.distance_sensors[{i}].min_m", "must be below max_m")
+    scan = m.sitl.obstacle_distance
+    if not 1 <= scan.bins <= 72:
+        raise loader.fail("sitl.obstacle_distance.bins", f"must be 1..72 (got {scan.bins})")
+    if scan.min_m >= scan.max_m:
+        raise loader.fail("sitl.obstacle_distance.min_m", "must be below max_m")
+    if scan.bins * scan.increment_deg > 360.0:
+        raise loader.fail(
+            "sitl.obstacle_distance.increment_deg", "bins * increment_deg exceeds 360"
+        )
     if m.sim.duration_s * m.sim.rate_hz > 5e7:
         raise loader.fail("sim.duration_s", "too many steps (duration_s * rate_hz > 5e7)")

@@ -1,0 +1,1 @@
+"""The MAVLink edge: codec (sans-I/O), transports, telemetry, setpoints."""

@@ -1,0 +1,244 @@
+"""The sans-I/O MAVLink codec, and every unit conversion between MAVLink and SI.
+
+:class:`Codec` wraps pymavlink's generated ``MAVLink(file=None)`` (the ArduPilot dialect, a
+superset of common) with robust parsing: ``feed(bytes) -> list of messages``,
+``encode(msg) -> bytes``. It never touches a socket or a clock. Bytes that do not form a valid
+frame (bad CRC, truncation, garbage) are counted in :attr:`Codec.stats`, never raised.
+
+The functions below it are the only place where MAVLink's cm, mm, cdeg, deg, ms, us and
+1e7-degree integers meet the project's SI units, and where MAVLink's clockwise sensor angles
+meet the project's bearings (which are clockwise too: positive to the right).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from vfmav.geo import Home, from_ned, to_ned
+
+mav = mavlink2
+Message = Any  # pymavlink messages are dynamically typed
+
+# MAVLink constants used across the project (names as in the MAVLink spec)
+MAV_TYPE_GROUND_ROVER = mavlink2.MAV_TYPE_GROUND_ROVER
+MAV_TYPE_ONBOARD_CONTROLLER = mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
+MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+MAV_AUTOPILOT_PX4 = mavlink2.MAV_AUTOPILOT_PX4
+MAV_AUTOPILOT_INVALID = mavlink2.MAV_AUTOPILOT_INVALID
+MAV_COMP_ID_AUTOPILOT1 = mavlink2.MAV_COMP_ID_AUTOPILOT1
+MAV_COMP_ID_ONBOARD_COMPUTER = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
+MAV_FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
+MAV_FRAME_BODY_NED = mavlink2.MAV_FRAME_BODY_NED
+MAV_FRAME_BODY_FRD = mavlink2.MAV_FRAME_BODY_FRD
+MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+TYPE_MASK_VELOCITY_YAW_RATE = 0x05C7
+"""1479: use vx, vy, vz and yaw_rate; ignore position, acceleration and yaw."""
+TYPE_MASK_POSITION_IGNORE = 0b111
+TYPE_MASK_VELOCITY_IGNORE = 0b111000
+TYPE_MASK_ACCEL_IGNORE = 0b111000000
+TYPE_MASK_YAW_IGNORE = 1024
+TYPE_MASK_YAW_RATE_IGNORE = 2048
+UINT16_MAX = 65535
+
+
+@dataclass
+class CodecStats:
+    messages: int = 0
+    bad_frames: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    by_reason: dict[str, int] = field(default_factory=dict)
+
+
+class Codec:
+    """Bytes in, messages out; messages in, bytes out. One instance per local identity."""
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.stats = CodecStats()
+
+    @property
+    def system_id(self) -> int:
+        return int(self.mav.srcSystem)
+
+    @property
+    def component_id(self) -> int:
+        return int(self.mav.srcComponent)
+
+    def feed(self, data: bytes) -> list[Message]:
+        """Parse bytes; return complete valid messages (bad frames are counted, not raised)."""
+        self.stats.bytes_in += len(data)
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except (mavlink2.MAVError, ValueError, IndexError, TypeError, OverflowError) as exc:
+            self._bad(type(exc).__name__)
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            return []
+        out = []
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                self._bad(_reason(str(getattr(m, "reason", ""))))
+                continue
+            if kind.startswith("UNKNOWN"):  # an id this dialect does not know: unverifiable
+                self._bad("unknown_id")
+                continue
+            out.append(m)
+        self.stats.messages += len(out)
+        return out
+
+    def _bad(self, reason: str) -> None:
+        self.stats.bad_frames += 1
+        self.stats.by_reason[reason] = self.stats.by_reason.get(reason, 0) + 1
+
+    def encode(self, msg: Message) -> bytes:
+        """Pack a message with this codec's identity and sequence number."""
+        buf: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.mav.total_packets_sent += 1
+        self.stats.bytes_out += len(buf)
+        return buf
+
+
+def _reason(text: str) -> str:
+    low = text.lower()
+    for key, name in (
+        ("crc", "crc"),
+        ("prefix", "prefix"),
+        ("incompat", "flags"),
+        ("sign", "signature"),
+    ):
+        if key in low:
+            return name
+    return "other"
+
+
+# -- SI <-> wire ---------------------------------------------------------------------------
+def ms_to_s(time_boot_ms: int) -> float:
+    return time_boot_ms / 1000.0
+
+
+def s_to_ms(t_s: float) -> int:
+    return round(t_s * 1000.0) & 0xFFFFFFFF
+
+
+def wrap_2pi_cdeg(angle_rad: float) -> int:
+    """Heading in centidegrees 0..35999 (GLOBAL_POSITION_INT.hdg, GPS_RAW_INT.cog)."""
+    return round(math.degrees(angle_rad) * 100.0) % 36000
+
+
+def cdeg_to_rad(cdeg: int) -> float:
+    return math.radians(cdeg / 100.0)
+
+
+def deg_e7(deg: float) -> int:
+    return round(deg * 1e7)
+
+
+def e7_to_deg(value: int) -> float:
+    return value / 1e7
+
+
+def m_to_cm_u16(distance_m: float) -> int:
+    return max(0, min(UINT16_MAX - 1, round(distance_m * 100.0)))
+
+
+def cm_to_m(cm: int) -> float:
+    return cm / 100.0
+
+
+def global_to_local(home: Home, lat_e7: int, lon_e7: int) -> tuple[float, float]:
+    return to_ned(home, e7_to_deg(lat_e7), e7_to_deg(lon_e7))
+
+
+def local_to_global(home: Home, north_m: float, east_m: float) -> tuple[int, int]:
+    lat, lon = from_ned(home, north_m, east_m)
+    return deg_e7(lat), deg_e7(lon)
+
+
+def sensor_orientation_bearing_rad(orientation: int) -> float | None:
+    """MAV_SENSOR_ORIENTATION 0-7 = yaw 0, 45, ... 315 deg clockwise from the nose; others
+    (up, down, pitched) are not horizontal and give None."""
+    if 0 <= orientation <= 7:
+        a = math.radians(45.0 * orientation)
+        return a - 2.0 * math.pi if a > math.pi else a
+    return None
+
+
+def bearing_to_orientation(bearing_rad: float) -> int:
+    """The nearest MAV_SENSOR_ORIENTATION 0-7 for a horizontal bearing (clockwise)."""
+    return round(math.degrees(bearing_rad) / 45.0) % 8
+
+
+def obstacle_distance_points(msg: Message) -> list[tuple[float, float]]:
+    """OBSTACLE_DISTANCE -> (range_m, bearing_rad) for every bin with a valid reading.
+
+    Bin i is at ``angle_offset + i * increment`` degrees clockwise from the nose (body frame;
+    ``increment_f`` wins when non-zero). 0, readings outside [min, max] (max+1 = nothing
+    seen) and UINT16_MAX (unknown) are not points. Only MAV_FRAME_BODY_FRD (and the legacy
+    0, which ArduPilot also reads as body-relative) are accepted; a north-aligned frame raises
+    ValueError.
+    """
+    frame = int(msg.frame)
+    if frame not in (MAV_FRAME_BODY_FRD, 0):
+        raise ValueError(f"OBSTACLE_DISTANCE frame {frame} is not body-relative")
+    inc = float(msg.increment_f) if msg.increment_f else float(msg.increment)
+    if inc <= 0.0:
+        return []
+    lo, hi = int(msg.min_distance), int(msg.max_distance)
+    out = []
+    for i, d in enumerate(msg.distances):
+        if d == UINT16_MAX or d == 0 or d < lo or d > hi:
+            continue
+        ang = math.radians(float(msg.angle_offset) + i * inc)
+        ang = (ang + math.pi) % (2.0 * math.pi) - math.pi
+        out.append((d / 100.0, ang))
+    return out
+
+
+def distance_sensor_point(msg: Message) -> tuple[float, float] | None:
+    """DISTANCE_SENSOR -> (range_m, bearing_rad), or None if nothing seen or not horizontal."""
+    bearing = sensor_orientation_bearing_rad(int(msg.orientation))
+    d, lo, hi = int(msg.current_distance), int(msg.min_distance), int(msg.max_distance)
+    if bearing is None or d < lo or d > hi or d == 0:
+        return None
+    return d / 100.0, bearing
+
+
+def setpoint_body_velocity(
+    codec: Codec,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    speed_m_s: float,
+    yaw_rate_rad_s: float,
+) -> Message:
+    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED, type_mask 1479: vx = forward
+    speed, vy = vz = 0, yaw_rate (rad/s, positive = right)."""
+    return codec.mav.set_position_target_local_ned_encode(
+        time_boot_ms,
+        target_system,
+        target_component,
+        MAV_FRAME_BODY_NED,
+        TYPE_MASK_VELOCITY_YAW_RATE,
+        0.0,
+        0.0,
+        0.0,
+        speed_m_s,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        yaw_rate_rad_s,
+    )
