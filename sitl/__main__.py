@@ -1,0 +1,168 @@
+"""``vfmav-sitl`` / ``python -m sitl``: the built-in MAVLink unicycle SITL.
+
+Prints one JSON line on stdout when its endpoints are open
+(``{"event": "listening", "endpoints": [...]}``, with the real ports when 0 was asked) and
+logs to stderr. Bad input is one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+
+from sitl.autopilot import Autopilot, config_from
+from sitl.server import Pacing, SitlServer
+from sitl.worldfile import load_world
+from vfmav.geo import Home
+from vfmav.mavlink import codec as mc
+from vfmav.mavlink.link import Endpoint, LinkError, endpoint
+
+log = logging.getLogger("sitl")
+DEFAULT_ENDPOINTS = ("tcpin:127.0.0.1:5760", "udpout:127.0.0.1:14550")
+
+
+def create_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="vfmav-sitl", description="MAVLink unicycle SITL (ArduPilot-Rover-like)."
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--mission", help="mission YAML: vehicle start, obstacles, sitl block")
+    src.add_argument("--world", help="world YAML (vehicle, obstacles, sitl; no reference)")
+    p.add_argument("--home", help="LAT,LON,ALT[,YAW_DEG]: geodetic origin (and heading)")
+    p.add_argument(
+        "--endpoint",
+        action="append",
+        default=[],
+        help="tcpin:H:P, udpout:H:P, udpin:H:P (repeatable); default "
+        + " and ".join(DEFAULT_ENDPOINTS),
+    )
+    p.add_argument("--speedup", type=float, default=1.0, help="faster than real time")
+    p.add_argument(
+        "--lockstep", action="store_true", help="in GUIDED, wait for the reply to each pose frame"
+    )
+    p.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="wall seconds to wait for a reply in lockstep",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated s")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
+    p.add_argument("--seed", type=int, help="noise seed (default: the mission's)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+class UserError(Exception):
+    pass
+
+
+def _home(text: str | None) -> tuple[Home | None, float | None]:
+    if text is None:
+        return None, None
+    parts = text.split(",")
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        raise UserError(f"--home {text!r}: expected LAT,LON,ALT[,YAW_DEG] numbers") from None
+    if len(values) not in (3, 4) or not (-90 <= values[0] <= 90 and -180 <= values[1] <= 180):
+        raise UserError(f"--home {text!r}: expected LAT,LON,ALT[,YAW_DEG] in range")
+    return Home(values[0], values[1], values[2]), values[3] if len(values) == 4 else None
+
+
+def load(args: argparse.Namespace) -> Autopilot:
+    from dataclasses import replace
+
+    from vfmav import mission as mission_mod
+
+    path = args.mission or args.world
+    try:
+        if path is None:
+            m = mission_mod.from_dict(
+                {"reference": {"segments": [{"duration_s": 1}]}}, "<default world>"
+            )  # at the origin, no obstacles
+        elif args.world:
+            m = load_world(path)
+        else:
+            m = mission_mod.load(path)
+    except mission_mod.MissionError as exc:
+        raise UserError(str(exc)) from None
+    if not 1 <= args.sysid <= 255:
+        raise UserError(f"--sysid {args.sysid}: must be 1..255")
+    if args.speedup <= 0:
+        raise UserError(f"--speedup {args.speedup}: must be > 0")
+    home, yaw = _home(args.home)
+    cfg = config_from(m, home, yaw, args.sysid)
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    return Autopilot(cfg, mc.Codec(args.sysid, mc.MAV_COMP_ID_AUTOPILOT1))
+
+
+async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
+    conns = args.endpoint or list(DEFAULT_ENDPOINTS)
+    endpoints: list[Endpoint] = []
+    try:
+        for conn in conns:
+            endpoints.append(endpoint(conn))
+    except LinkError as exc:
+        raise UserError(f"--endpoint {exc}") from None
+    server = SitlServer(
+        ap, endpoints, Pacing(args.speedup, args.lockstep, args.lockstep_timeout, args.duration)
+    )
+    for ep in endpoints:
+        try:
+            await ep.open(server.on_data)
+        except OSError as exc:
+            raise UserError(f"--endpoint {ep.description}: {exc.strerror or exc}") from None
+    print(
+        json.dumps({"event": "listening", "endpoints": [e.description for e in endpoints]}),
+        flush=True,
+    )
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, server.stopped.set)
+    try:
+        await server.run()
+    finally:
+        for ep in endpoints:
+            await ep.close()
+        log.info(
+            "stopped at t=%.2f s: %d setpoints, %d ignored, %d bad frames, %d collisions, "
+            "%d lockstep timeouts",
+            ap.t_s,
+            ap.counters["setpoints"],
+            ap.counters["setpoints_ignored"],
+            server.dropped,
+            ap.collisions,
+            server.lockstep_misses,
+        )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = create_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        ap = load(args)
+        return asyncio.run(serve(args, ap))
+    except UserError as exc:
+        print(f"vfmav-sitl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

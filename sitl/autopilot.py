@@ -1,0 +1,628 @@
+"""The SITL's autopilot, sans I/O: an ArduPilot-Rover-like MAVLink vehicle.
+
+:class:`Autopilot` owns simulated time (integer microseconds), the vehicle (the core's
+:class:`~vfmav.model.Unicycle`), the world, the mode and arming state, the telemetry
+schedule and the parameters. ``handle(msg, peer)`` takes one decoded message; ``step()``
+advances physics one period and queues what is due. Everything it wants to send is put in
+:attr:`outbox` as ``(message, peer or None for everyone)``; the server does the I/O.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from sitl import sensors
+from vfmav.geo import Home
+from vfmav.law import Limits
+from vfmav.mavlink import codec as mc
+from vfmav.mavlink.link import Peer
+from vfmav.mission import DistanceSensorSpec, NoiseSpec, ObstacleScanSpec
+from vfmav.model import Lags, Unicycle, UnicycleState
+from vfmav.world import World
+
+log = logging.getLogger(__name__)
+mav = mc.mav
+
+MODE_MANUAL, MODE_HOLD, MODE_GUIDED = 0, 4, 15
+MODES = {MODE_MANUAL: "MANUAL", MODE_HOLD: "HOLD", MODE_GUIDED: "GUIDED"}
+ACCEPTED_FRAMES = (mc.MAV_FRAME_LOCAL_NED, 7, mc.MAV_FRAME_BODY_NED, 9)
+"""Frames Rover reads speed + yaw rate in: LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
+BODY_OFFSET_NED. Others are dropped silently, as Rover does."""
+
+# message ids and their default intervals (us); 0 = only on request
+ID = {
+    name: getattr(mav, f"MAVLINK_MSG_ID_{name}")
+    for name in (
+        "HEARTBEAT",
+        "SYS_STATUS",
+        "GPS_RAW_INT",
+        "ATTITUDE",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "HOME_POSITION",
+        "GPS_GLOBAL_ORIGIN",
+        "DISTANCE_SENSOR",
+        "OBSTACLE_DISTANCE",
+    )
+}
+DEFAULT_INTERVAL_US = {
+    "HEARTBEAT": 1_000_000,
+    "SYS_STATUS": 1_000_000,
+    "GPS_RAW_INT": 200_000,
+    "ATTITUDE": 100_000,
+    "GLOBAL_POSITION_INT": 200_000,
+    "LOCAL_POSITION_NED": 200_000,
+    "HOME_POSITION": 0,
+    "GPS_GLOBAL_ORIGIN": 0,
+    "DISTANCE_SENSOR": 100_000,
+    "OBSTACLE_DISTANCE": 100_000,
+}
+ORDER = (
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "GPS_RAW_INT",
+    "GLOBAL_POSITION_INT",
+    "DISTANCE_SENSOR",
+    "OBSTACLE_DISTANCE",
+    "ATTITUDE",
+    "LOCAL_POSITION_NED",
+)
+"""Within one instant ATTITUDE precedes LOCAL_POSITION_NED: the pose frame ends a burst."""
+STREAM_GROUPS = {  # REQUEST_DATA_STREAM groups as ArduPilot maps them
+    mav.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
+    mav.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mav.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    mav.MAV_DATA_STREAM_EXTRA3: ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"),
+}
+PARAMS: dict[str, str] = {
+    "WP_SPEED": "speed limit (m/s)",
+    "ATC_ACCEL_MAX": "acceleration limit (m/s^2)",
+    "SIM_TURN_MAX": "yaw-rate limit (rad/s)",
+    "SIM_SPD_TAU": "speed lag time constant (s)",
+    "SIM_YAW_TAU": "yaw-rate lag time constant (s)",
+    "GUID_TIMEOUT": "stop after this long without a setpoint (s)",
+    "SIM_POS_NOISE": "position noise, standard deviation (m)",
+    "SIM_VEL_NOISE": "velocity noise, standard deviation (m/s)",
+    "SIM_HDG_NOISE": "heading noise, standard deviation (rad)",
+}
+PARAM_REAL32 = mav.MAV_PARAM_TYPE_REAL32
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    vehicle: Unicycle
+    start: UnicycleState
+    world: World
+    home: Home
+    distance_sensors: tuple[DistanceSensorSpec, ...]
+    scan: ObstacleScanSpec
+    noise: NoiseSpec
+    guided_timeout_s: float
+    physics_rate_hz: float
+    seed: int
+    system_id: int = 1
+
+
+Outgoing = tuple[Any, Peer | None]
+
+
+class Autopilot:
+    def __init__(self, cfg: VehicleConfig, codec: mc.Codec) -> None:
+        self.cfg = cfg
+        self.codec = codec
+        self.m = codec.mav
+        self.dt_us = max(1, round(1e6 / cfg.physics_rate_hz))
+        self.t_us = 0
+        self.state = cfg.start
+        self.vehicle = cfg.vehicle
+        self.noise = cfg.noise
+        self.guided_timeout_s = cfg.guided_timeout_s
+        self._noise_at: tuple[int, tuple[float, ...]] = (-1, ())
+        self.armed = False
+        self.mode = MODE_HOLD
+        self.target: tuple[float, float] = (0.0, 0.0)
+        self.last_setpoint_us: int | None = None
+        self.timed_out = False
+        self.colliding = [False] * len(cfg.world.obstacles)
+        self.collisions = 0
+        self.interval_us = {k: v for k, v in DEFAULT_INTERVAL_US.items()}
+        for name, spec_rate in (("OBSTACLE_DISTANCE", cfg.scan.rate_hz),):
+            self.interval_us[name] = round(1e6 / spec_rate)
+        if cfg.distance_sensors:
+            self.interval_us["DISTANCE_SENSOR"] = round(
+                1e6 / max(s.rate_hz for s in cfg.distance_sensors)
+            )
+        self.next_due = {k: 0 for k in self.interval_us}
+        self.outbox: list[Outgoing] = []
+        self.awaiting_reply = False
+        self.counters = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "foreign": 0}
+        self.on_setpoint: Callable[[], None] | None = None
+        self._boot()
+
+    # -- helpers ----------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return self.t_us / 1e6
+
+    @property
+    def time_boot_ms(self) -> int:
+        return (self.t_us // 1000) & 0xFFFFFFFF
+
+    @property
+    def guided_active(self) -> bool:
+        return self.armed and self.mode == MODE_GUIDED
+
+    def send(self, msg: Any, peer: Peer | None = None) -> None:
+        self.outbox.append((msg, peer))
+
+    def statustext(self, severity: int, text: str) -> None:
+        log.info("STATUSTEXT %s", text)
+        self.send(self.m.statustext_encode(severity, text.encode()[:50]))
+
+    def _boot(self) -> None:
+        self.statustext(mav.MAV_SEVERITY_INFO, "vfmav-sitl: unicycle rover ready")
+        self.send(self._origin())
+        self.send(self._home())
+
+    # -- inputs -----------------------------------------------------------------------------
+    def handle(self, msg: Any, peer: Peer) -> None:
+        kind = msg.get_type()
+        target = getattr(msg, "target_system", None)
+        if target is not None and target not in (0, self.cfg.system_id):
+            self.counters["foreign"] += 1
+            return
+        tc = getattr(msg, "target_component", None)
+        if tc is not None and tc not in (0, mc.MAV_COMP_ID_AUTOPILOT1):
+            return
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(msg, peer)
+
+    def _ack(self, msg: Any, peer: Peer, result: int) -> None:
+        self.send(
+            self.m.command_ack_encode(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+            peer,
+        )
+
+    def _on_command_long(self, msg: Any, peer: Peer) -> None:
+        self.counters["commands"] += 1
+        cmd = int(msg.command)
+        ok, denied = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
+        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            want = msg.param1 > 0.5
+            if want != self.armed:
+                self.armed = want
+                self.statustext(
+                    mav.MAV_SEVERITY_INFO, "Arming motors" if want else "Disarming motors"
+                )
+                if want:
+                    self.timed_out = False
+                    self.last_setpoint_us = None
+            self._ack(msg, peer, ok)
+        elif cmd == mav.MAV_CMD_DO_SET_MODE:
+            self._ack(msg, peer, ok if self.set_mode(int(msg.param2)) else denied)
+        elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(msg, peer, ok if self.set_interval(int(msg.param1), msg.param2) else denied)
+        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+            name = self._name(int(msg.param1))
+            if name is None:
+                self._ack(msg, peer, denied)
+            else:
+                self._ack(msg, peer, ok)
+                for out in self._telemetry(name):
+                    self.send(out, peer)
+        elif cmd == mav.MAV_CMD_GET_HOME_POSITION:
+            self._ack(msg, peer, ok)
+            self.send(self._home(), peer)
+        else:
+            self._ack(msg, peer, mav.MAV_RESULT_UNSUPPORTED)
+
+    def _on_set_mode(self, msg: Any, peer: Peer) -> None:
+        self.set_mode(int(msg.custom_mode))
+
+    def _on_request_data_stream(self, msg: Any, peer: Peer) -> None:
+        rate = int(msg.req_message_rate)
+        groups = (
+            STREAM_GROUPS.values()
+            if msg.req_stream_id == mav.MAV_DATA_STREAM_ALL
+            else [STREAM_GROUPS.get(int(msg.req_stream_id), ())]
+        )
+        for names in groups:
+            for name in names:
+                if not msg.start_stop or rate <= 0:
+                    self.interval_us[name] = -1
+                else:
+                    self._schedule(name, round(1e6 / rate))
+
+    def _on_param_request_list(self, msg: Any, peer: Peer) -> None:
+        for i, name in enumerate(PARAMS):
+            self.send(self._param_value(name, i), peer)
+
+    def _on_param_request_read(self, msg: Any, peer: Peer) -> None:
+        names = list(PARAMS)
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0 and msg.param_index < len(names) and not name:
+            name = names[msg.param_index]
+        if name in PARAMS:
+            self.send(self._param_value(name, names.index(name)), peer)
+
+    def _on_param_set(self, msg: Any, peer: Peer) -> None:
+        name = _param_name(msg.param_id)
+        if name not in PARAMS:
+            self.statustext(mav.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50])
+            return
+        value = float(msg.param_value)
+        if not math.isfinite(value) or value < 0.0:
+            self.statustext(mav.MAV_SEVERITY_WARNING, f"{name}: bad value {value}"[:50])
+        else:
+            self.set_param(name, value)
+        names = list(PARAMS)
+        self.send(self._param_value(name, names.index(name)))
+
+    def _on_set_position_target_local_ned(self, msg: Any, peer: Peer) -> None:
+        mask = int(msg.type_mask)
+        if not self.guided_active:
+            self.counters["setpoints_ignored"] += 1
+            return
+        if int(msg.coordinate_frame) not in ACCEPTED_FRAMES:
+            self.counters["setpoints_ignored"] += 1
+            return
+        if mask & mc.TYPE_MASK_ACCEL_IGNORE != mc.TYPE_MASK_ACCEL_IGNORE:
+            self.counters["setpoints_ignored"] += 1
+            self.statustext(
+                mav.MAV_SEVERITY_WARNING,
+                "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask",
+            )
+            return
+        if mask & 0b011000 or not mask & mc.TYPE_MASK_POSITION_IGNORE:
+            # velocity ignored (vx or vy ignore bit), or a position target: not supported here
+            self.counters["setpoints_ignored"] += 1
+            return
+        vx, vy = float(msg.vx), float(msg.vy)
+        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(msg.yaw_rate)):
+            self.counters["setpoints_ignored"] += 1
+            return
+        speed = math.copysign(math.hypot(vx, vy), vx if vx != 0.0 else 1.0)
+        rate = 0.0 if mask & mc.TYPE_MASK_YAW_RATE_IGNORE else float(msg.yaw_rate)
+        self.target = (speed, rate)
+        self.last_setpoint_us = self.t_us
+        self.timed_out = False
+        self.counters["setpoints"] += 1
+        self.awaiting_reply = False
+        if self.on_setpoint is not None:
+            self.on_setpoint()
+
+    # -- state changes ----------------------------------------------------------------------
+    def set_mode(self, custom_mode: int) -> bool:
+        if custom_mode not in MODES:
+            return False
+        if custom_mode != self.mode:
+            self.mode = custom_mode
+            self.statustext(mav.MAV_SEVERITY_INFO, f"Mode {MODES[custom_mode]}")
+            self.target = (0.0, 0.0)
+            self.last_setpoint_us = None
+            self.timed_out = False
+        return True
+
+    def set_interval(self, msg_id: int, interval_us: float) -> bool:
+        name = self._name(msg_id)
+        if name is None:
+            return False
+        if interval_us < 0:
+            self.interval_us[name] = -1
+        elif interval_us == 0:
+            self.interval_us[name] = DEFAULT_INTERVAL_US[name]
+            self.next_due[name] = self.t_us
+        else:
+            self._schedule(name, int(interval_us))
+        return True
+
+    def _schedule(self, name: str, interval_us: int) -> None:
+        self.interval_us[name] = max(interval_us, self.dt_us)
+        self.next_due[name] = self.t_us
+
+    def _name(self, msg_id: int) -> str | None:
+        for name, i in ID.items():
+            if i == msg_id:
+                return name
+        return None
+
+    def param(self, name: str) -> float:
+        lim, lags, n = self.vehicle.limits, self.vehicle.lags, self.noise
+        return {
+            "WP_SPEED": lim.speed_max_m_s,
+            "ATC_ACCEL_MAX": lim.accel_max_m_s2,
+            "SIM_TURN_MAX": lim.yaw_rate_max_rad_s,
+            "SIM_SPD_TAU": lags.speed_tau_s,
+            "SIM_YAW_TAU": lags.yaw_rate_tau_s,
+            "GUID_TIMEOUT": self.guided_timeout_s,
+            "SIM_POS_NOISE": n.position_m,
+            "SIM_VEL_NOISE": n.velocity_m_s,
+            "SIM_HDG_NOISE": n.heading_rad,
+        }[name]
+
+    def set_param(self, name: str, value: float) -> None:
+        lim, lags, n = self.vehicle.limits, self.vehicle.lags, self.noise
+        if name == "WP_SPEED":
+            lim = replace(lim, speed_max_m_s=value)
+        elif name == "ATC_ACCEL_MAX":
+            lim = replace(lim, accel_max_m_s2=value if value > 0 else math.inf)
+        elif name == "SIM_TURN_MAX":
+            lim = replace(lim, yaw_rate_max_rad_s=value if value > 0 else math.inf)
+        elif name == "SIM_SPD_TAU":
+            lags = replace(lags, speed_tau_s=value)
+        elif name == "SIM_YAW_TAU":
+            lags = replace(lags, yaw_rate_tau_s=value)
+        elif name == "GUID_TIMEOUT":
+            self.guided_timeout_s = max(value, 0.1)
+        elif name == "SIM_POS_NOISE":
+            n = replace(n, position_m=value)
+        elif name == "SIM_VEL_NOISE":
+            n = replace(n, velocity_m_s=value)
+        elif name == "SIM_HDG_NOISE":
+            n = replace(n, heading_rad=value)
+        self.vehicle = Unicycle(lim, lags)
+        self.noise = n
+
+    def _param_value(self, name: str, index: int) -> Any:
+        value = self.param(name)
+        wire = value if math.isfinite(value) else 0.0  # 0 = no limit on the wire
+        return self.m.param_value_encode(name.encode(), wire, PARAM_REAL32, len(PARAMS), index)
+
+    # -- time -------------------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance one physics period, then queue the telemetry that is due."""
+        dt_s = self.dt_us / 1e6
+        speed, rate = self._command()
+        self.state = self.vehicle.step(self.state, speed, rate, dt_s)
+        self.t_us += self.dt_us
+        self._check_collisions()
+        self.emit_due(self.t_us)
+
+    def idle(self, clock_us: int) -> None:
+        """Time stands still (lockstep before the loop closes): telemetry keeps coming on
+        the ``clock_us`` schedule, stamped with the frozen simulated time."""
+        self.emit_due(clock_us)
+
+    def restart_schedule(self) -> None:
+        self.next_due = dict.fromkeys(self.interval_us, self.t_us)
+
+    def emit_due(self, clock_us: int) -> None:
+        for name in ORDER:
+            interval = self.interval_us[name]
+            if interval > 0 and clock_us >= self.next_due[name]:
+                self.next_due[name] += interval
+                if self.next_due[name] <= clock_us:  # behind (rate raised): no burst
+                    self.next_due[name] = clock_us + interval
+                for msg in self._telemetry(name):
+                    self.send(msg)
+                if name == "LOCAL_POSITION_NED" and self.guided_active:
+                    self.awaiting_reply = True
+
+    def _command(self) -> tuple[float, float]:
+        if not self.guided_active:
+            return 0.0, 0.0
+        if self.last_setpoint_us is None:
+            return 0.0, 0.0
+        if self.t_us - self.last_setpoint_us > self.guided_timeout_s * 1e6:
+            if not self.timed_out:
+                self.timed_out = True
+                self.statustext(
+                    mav.MAV_SEVERITY_WARNING,
+                    f"target not received last {self.guided_timeout_s:g}secs, stopping",
+                )
+            return 0.0, 0.0
+        return self.target
+
+    def _check_collisions(self) -> None:
+        s = self.state
+        for i, ob in enumerate(self.cfg.world.obstacles):
+            inside = ob.distance(s.x_m, s.y_m) < 0.0
+            if inside and not self.colliding[i]:
+                self.collisions += 1
+                self.statustext(
+                    mav.MAV_SEVERITY_CRITICAL,
+                    f"Collision with obstacle {i} at N{s.x_m:.1f} E{s.y_m:.1f}",
+                )
+            elif not inside and self.colliding[i]:
+                self.statustext(mav.MAV_SEVERITY_NOTICE, f"Clear of obstacle {i}")
+            self.colliding[i] = inside
+
+    # -- telemetry --------------------------------------------------------------------------
+    def _noisy(self) -> tuple[float, float, float, float, float]:
+        """The reported state: truth plus noise drawn from (seed, simulated time), so the same
+        instant reads the same in every run, whatever came before."""
+        s, n = self.state, self.noise
+        vx, vy = s.velocity_ned
+        x, y, h = s.x_m, s.y_m, s.heading_rad
+        if n.position_m > 0 or n.velocity_m_s > 0 or n.heading_rad > 0:
+            if self._noise_at[0] != self.t_us:
+                rng = np.random.default_rng((self.cfg.seed, self.t_us))
+                self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
+            e = self._noise_at[1]
+            x += n.position_m * e[0]
+            y += n.position_m * e[1]
+            vx += n.velocity_m_s * e[2]
+            vy += n.velocity_m_s * e[3]
+            h += n.heading_rad * e[4]
+        return x, y, vx, vy, (h + math.pi) % (2 * math.pi) - math.pi
+
+    def _origin(self) -> Any:
+        h = self.cfg.home
+        return self.m.gps_global_origin_encode(
+            mc.deg_e7(h.lat_deg), mc.deg_e7(h.lon_deg), round(h.alt_m * 1000), self.t_us
+        )
+
+    def _home(self) -> Any:
+        h = self.cfg.home
+        return self.m.home_position_encode(
+            mc.deg_e7(h.lat_deg),
+            mc.deg_e7(h.lon_deg),
+            round(h.alt_m * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            self.t_us,
+        )
+
+    def _telemetry(self, name: str) -> list[Any]:
+        m, ms = self.m, self.time_boot_ms
+        if name == "HEARTBEAT":
+            base = mc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                mc.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+            )
+            status = mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
+            return [
+                m.heartbeat_encode(
+                    mc.MAV_TYPE_GROUND_ROVER,
+                    mc.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    base,
+                    self.mode,
+                    status,
+                )
+            ]
+        if name == "SYS_STATUS":
+            present = mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            return [
+                m.sys_status_encode(present, present, present, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+            ]
+        if name == "HOME_POSITION":
+            return [self._home()]
+        if name == "GPS_GLOBAL_ORIGIN":
+            return [self._origin()]
+        if name == "DISTANCE_SENSOR":
+            return self._distance_sensors()
+        if name == "OBSTACLE_DISTANCE":
+            return self._obstacle_distance()
+        x, y, vx, vy, h = self._noisy()
+        s = self.state
+        if name == "ATTITUDE":
+            return [m.attitude_encode(ms, 0.0, 0.0, h, 0.0, 0.0, s.yaw_rate_rad_s)]
+        if name == "LOCAL_POSITION_NED":
+            return [m.local_position_ned_encode(ms, x, y, 0.0, vx, vy, 0.0)]
+        lat, lon = mc.local_to_global(self.cfg.home, x, y)
+        alt_mm = round(self.cfg.home.alt_m * 1000)
+        if name == "GLOBAL_POSITION_INT":
+            return [
+                m.global_position_int_encode(
+                    ms,
+                    lat,
+                    lon,
+                    alt_mm,
+                    0,
+                    round(vx * 100),
+                    round(vy * 100),
+                    0,
+                    mc.wrap_2pi_cdeg(h),
+                )
+            ]
+        if name == "GPS_RAW_INT":
+            cog = mc.wrap_2pi_cdeg(math.atan2(vy, vx)) if math.hypot(vx, vy) > 0.2 else 65535
+            return [
+                m.gps_raw_int_encode(
+                    self.t_us,
+                    3,
+                    lat,
+                    lon,
+                    alt_mm,
+                    80,
+                    120,
+                    round(math.hypot(vx, vy) * 100),
+                    cog,
+                    12,
+                )
+            ]
+        raise KeyError(name)
+
+    def _distance_sensors(self) -> list[Any]:
+        s, out = self.state, []
+        for i, spec in enumerate(self.cfg.distance_sensors):
+            cm = sensors.distance_sensor_cm(spec, self.cfg.world, s.x_m, s.y_m, s.heading_rad)
+            out.append(
+                self.m.distance_sensor_encode(
+                    self.time_boot_ms,
+                    mc.m_to_cm_u16(spec.min_m),
+                    mc.m_to_cm_u16(spec.max_m),
+                    cm,
+                    mav.MAV_DISTANCE_SENSOR_LASER,
+                    i,
+                    spec.orientation,
+                    255,
+                    spec.fov_rad,
+                    spec.fov_rad,
+                )
+            )
+        return out
+
+    def _obstacle_distance(self) -> list[Any]:
+        spec = self.cfg.scan
+        if not spec.enabled:
+            return []
+        s = self.state
+        cells = sensors.obstacle_distance_cm(spec, self.cfg.world, s.x_m, s.y_m, s.heading_rad)
+        return [
+            self.m.obstacle_distance_encode(
+                self.t_us,
+                mav.MAV_DISTANCE_SENSOR_LASER,
+                cells,
+                round(spec.increment_deg),
+                mc.m_to_cm_u16(spec.min_m),
+                mc.m_to_cm_u16(spec.max_m),
+                spec.increment_deg,
+                spec.angle_offset_deg,
+                mc.MAV_FRAME_BODY_FRD,
+            )
+        ]
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).rstrip("\x00").strip()
+
+
+def config_from(
+    mission: Any, home: Home | None = None, yaw_deg: float | None = None, system_id: int = 1
+) -> VehicleConfig:
+    """A :class:`VehicleConfig` from a mission (its vehicle, obstacles and ``sitl`` block)."""
+    from vfmav.guidance import build_world, mission_home
+
+    v = mission.vehicle
+    s = mission.sitl
+    start = UnicycleState(
+        v.start.x_m,
+        v.start.y_m,
+        math.radians(yaw_deg) if yaw_deg is not None else v.start.heading_rad,
+        v.start.speed_m_s,
+    )
+    limits = Limits(
+        v.limits.speed_min_m_s,
+        v.limits.speed_max_m_s,
+        v.limits.yaw_rate_max_rad_s,
+        v.limits.accel_max_m_s2,
+    )
+    return VehicleConfig(
+        vehicle=Unicycle(limits, Lags(v.lags.speed_tau_s, v.lags.yaw_rate_tau_s)),
+        start=start,
+        world=build_world(mission),
+        home=home or mission_home(mission),
+        distance_sensors=s.distance_sensors,
+        scan=s.obstacle_distance,
+        noise=s.noise,
+        guided_timeout_s=s.guided_timeout_s,
+        physics_rate_hz=s.physics_rate_hz,
+        seed=s.seed,
+        system_id=system_id,
+    )

@@ -1,0 +1,136 @@
+"""Start the real SITL as a process on 127.0.0.1 with ephemeral ports; talk to it with
+pymavlink's own client (mavutil) and codec. No mocks of the protocol."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+mav = mavutil.mavlink
+ROOT = Path(__file__).resolve().parent.parent
+GUIDED, HOLD, MANUAL = 15, 4, 0
+
+
+class Sitl:
+    def __init__(self, proc: subprocess.Popen[str], endpoints: list[str]) -> None:
+        self.proc = proc
+        self.endpoints = endpoints
+
+    def endpoint(self, kind: str) -> str:
+        for e in self.endpoints:
+            if e.startswith(kind + ":"):
+                return e
+        raise KeyError(kind)
+
+    def tcp(self) -> str:
+        return "tcp:" + self.endpoint("tcpin").split(":", 1)[1]
+
+    def udp(self) -> str:
+        return "udpout:" + self.endpoint("udpin").split(":", 1)[1]
+
+
+@contextlib.contextmanager
+def sitl(
+    *args: str, endpoints: Sequence[str] = ("tcpin:127.0.0.1:0",), timeout_s: float = 20.0
+) -> Iterator[Sitl]:
+    cmd = [sys.executable, "-m", "sitl", *args]
+    for e in endpoints:
+        cmd += ["--endpoint", e]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"SITL did not start: {proc.stderr.read() if proc.stderr else ''}")
+        info = json.loads(line)
+        yield Sitl(proc, info["endpoints"])
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def connect(conn: str, source_system: int = 255) -> Any:
+    m = mavutil.mavlink_connection(
+        conn, source_system=source_system, source_component=190, autoreconnect=False
+    )
+    if conn.startswith("udpout"):
+        m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    hb = m.wait_heartbeat(timeout=10)
+    assert hb is not None, "no heartbeat from the SITL"
+    return m
+
+
+def recv(m: Any, kinds: str | list[str], timeout_s: float = 5.0, **cond: Any) -> Any:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = m.recv_match(type=kinds, blocking=True, timeout=max(0.0, end - time.monotonic()))
+        if msg is None:
+            break
+        if all(getattr(msg, k) == v for k, v in cond.items()):
+            return msg
+    return None
+
+
+def command(m: Any, cmd: int, *params: float, timeout_s: float = 5.0) -> int:
+    p = list(params) + [0.0] * (7 - len(params))
+    m.mav.command_long_send(m.target_system, 1, cmd, 0, *p)
+    ack = recv(m, "COMMAND_ACK", timeout_s, command=cmd)
+    assert ack is not None, f"no COMMAND_ACK for {cmd}"
+    return int(ack.result)
+
+
+def set_mode(m: Any, mode: int) -> int:
+    return command(m, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+
+def arm(m: Any, on: bool = True) -> int:
+    return command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
+
+
+def set_rate(m: Any, msg_id: int, hz: float) -> int:
+    return command(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+
+def send_velocity(m: Any, speed: float, yaw_rate: float, frame: int = 8, mask: int = 1479) -> None:
+    m.mav.set_position_target_local_ned_send(
+        0, m.target_system, 1, frame, mask, 0, 0, 0, speed, 0, 0, 0, 0, 0, 0, yaw_rate
+    )
+
+
+def world_file(tmp: Path, text: str) -> Path:
+    p = tmp / "world.yaml"
+    p.write_text(text)
+    return p
+
+
+def haversine_ne(lat0: float, lon0: float, lat: float, lon: float) -> tuple[float, float]:
+    """North/east of a point from home by great-circle distance and initial bearing (sphere
+    of 6371 km): an independent check of the SITL's projection."""
+    r = 6371000.0
+    p0, p1 = math.radians(lat0), math.radians(lat)
+    dl = math.radians(lon - lon0)
+    a = math.sin((p1 - p0) / 2) ** 2 + math.cos(p0) * math.cos(p1) * math.sin(dl / 2) ** 2
+    d = 2 * r * math.asin(math.sqrt(a))
+    brg = math.atan2(
+        math.sin(dl) * math.cos(p1),
+        math.cos(p0) * math.sin(p1) - math.sin(p0) * math.cos(p1) * math.cos(dl),
+    )
+    return d * math.cos(brg), d * math.sin(brg)
