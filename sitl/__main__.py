@@ -34,6 +34,14 @@ def create_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--mission", help="mission YAML: vehicle start, obstacles, sitl block")
     src.add_argument("--world", help="world YAML (vehicle, obstacles, sitl; no reference)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="dotted.key=value",
+        help="override a mission field",
+    )
     p.add_argument("--home", help="LAT,LON,ALT[,YAW_DEG]: geodetic origin (and heading)")
     p.add_argument(
         "--endpoint",
@@ -91,7 +99,7 @@ def load(args: argparse.Namespace) -> Autopilot:
         elif args.world:
             m = load_world(path)
         else:
-            m = mission_mod.load(path)
+            m = mission_mod.load(path, args.overrides)
     except mission_mod.MissionError as exc:
         raise UserError(str(exc)) from None
     if not 1 <= args.sysid <= 255:

@@ -30,6 +30,36 @@ def create_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="fly a mission offline (law + vehicle model)")
     _mission_args(s)
     s.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
+
+    r = sub.add_parser("run", help="guide a vehicle: MAVLink to an autopilot")
+    _mission_args(r)
+    r.add_argument(
+        "--connect",
+        required=True,
+        metavar="CONN",
+        help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT or /dev/ttyX,BAUD",
+    )
+    r.add_argument("--autopilot", choices=["ardupilot", "px4", "auto"], default="auto")
+    r.add_argument("--arm", action="store_true", help="arm the vehicle (opt-in)")
+    r.add_argument(
+        "--set-mode",
+        action="store_true",
+        help="ask for the guided mode (opt-in; otherwise wait for the pilot)",
+    )
+    r.add_argument(
+        "--target-system",
+        type=int,
+        metavar="ID",
+        help="the autopilot's system id (default: the first autopilot heard)",
+    )
+    r.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
+
+    d = sub.add_parser("demo", help="fly a mission against the built-in SITL on loopback")
+    _mission_args(d)
+    pace = d.add_mutually_exclusive_group()
+    pace.add_argument("--speedup", type=float, default=None, help="SITL faster than real time")
+    pace.add_argument("--lockstep", action="store_true", help="SITL waits for each reply")
+    d.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
     return p
 
 
@@ -99,7 +129,121 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"sim": cmd_sim}
+def _law_overrides(args: argparse.Namespace) -> list[str]:
+    return [*args.overrides, *([f"guidance.law={args.law}"] if args.law else [])]
+
+
+def _service_out(out: FsPath | None, svc: Any, law: str) -> None:
+    from vfmav import plot
+
+    if out is None or not svc.log.rows:
+        return
+    stem = f"{svc.scenario.mission.name}_{law}"
+    svc.log.write_csv(out / f"{stem}.csv")
+    if plot.available():
+        plot.write(svc.scenario, svc.log, law, out / f"{stem}.png")
+    log.info("wrote %s.csv, .png and %s.tlog in %s", stem, svc.scenario.mission.name, out)
+
+
+def _run_async(coro: Any) -> Any:
+    """Run a coroutine; SIGINT/SIGTERM cancel it (its finally blocks stop the vehicle)."""
+    import asyncio
+    import signal
+
+    async def main() -> Any:
+        task = asyncio.current_task()
+        assert task is not None
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, task.cancel)
+        return await coro
+
+    try:
+        return asyncio.run(main())
+    except asyncio.CancelledError:
+        log.info("stopped by signal")
+        return None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from vfmav.mavlink.link import LinkError, endpoint
+    from vfmav.service import GuidanceService, Options, ServiceError
+
+    scenario = load_mission(args.mission, _law_overrides(args))
+    out = prepare_out(args.out)
+    try:
+        ep = endpoint(args.connect)
+    except LinkError as exc:
+        raise UserError(f"--connect {exc}") from None
+    svc = GuidanceService(
+        scenario,
+        ep,
+        Options(
+            autopilot=args.autopilot,
+            arm=args.arm,
+            set_mode=args.set_mode,
+            target_system=args.target_system,
+            out=out,
+        ),
+    )
+    try:
+        _run_async(svc.run())
+    except (ServiceError, LinkError) as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"--connect {args.connect}: {exc.strerror or exc}") from None
+    _service_out(out, svc, scenario.mission.guidance.law)
+    m = svc.metrics()
+    if m:
+        report(
+            {
+                "mission": scenario.mission.name,
+                "law": scenario.mission.guidance.law,
+                **m,
+                **svc.latency_summary(),
+            },
+            args.json,
+        )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from vfmav.demo import run_demo
+    from vfmav.service import ServiceError
+
+    overrides = _law_overrides(args)
+    scenario = load_mission(args.mission, overrides)
+    out = prepare_out(args.out)
+    speedup = args.speedup if args.speedup is not None else 1.0
+    if speedup <= 0:
+        raise UserError(f"--speedup {speedup}: must be > 0")
+    try:
+        result = _run_async(
+            run_demo(scenario, args.mission, overrides, args.lockstep, speedup, out)
+        )
+    except (ServiceError, RuntimeError) as exc:
+        raise UserError(str(exc)) from None
+    if result is None:
+        return 0
+    law = scenario.mission.guidance.law
+    _service_out(out, result.service, law)
+    if not result.metrics:
+        raise UserError("the demo ended before guidance started")
+    metrics = {
+        "mission": scenario.mission.name,
+        "law": law,
+        **result.metrics,
+        **result.service.latency_summary(),
+    }
+    if out is not None:
+        (out / f"{scenario.mission.name}_{law}.json").write_text(
+            json.dumps(metrics, indent=2) + "\n", encoding="utf-8"
+        )
+    report(metrics, args.json)
+    return 0
+
+
+COMMANDS = {"sim": cmd_sim, "run": cmd_run, "demo": cmd_demo}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,104 @@
+"""``vfmav demo``: the built-in SITL as a separate process, the service against it over
+loopback, the mission flown to its end, both stopped cleanly."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Any
+
+from vfmav.guidance import Scenario
+from vfmav.mavlink.link import endpoint
+from vfmav.service import GuidanceService, Options
+
+log = logging.getLogger(__name__)
+SITL_START_TIMEOUT_S = 30.0
+
+
+@dataclass
+class DemoResult:
+    service: GuidanceService
+    metrics: dict[str, Any]
+    sitl_returncode: int | None
+
+
+async def start_sitl(
+    mission: str,
+    overrides: Sequence[str],
+    lockstep: bool,
+    speedup: float,
+    extra: Sequence[str] = (),
+) -> tuple[Any, str]:
+    """Start ``python -m sitl`` on an ephemeral TCP port; return (process, tcp:HOST:PORT)."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "sitl",
+        "--mission",
+        mission,
+        "--endpoint",
+        "tcpin:127.0.0.1:0",
+        *extra,
+    ]
+    for item in overrides:
+        cmd += ["--set", item]
+    cmd += ["--lockstep"] if lockstep else ["--speedup", str(speedup)]
+    proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE)
+    assert proc.stdout is not None
+    try:
+        line = await asyncio.wait_for(proc.stdout.readline(), SITL_START_TIMEOUT_S)
+    except TimeoutError:
+        proc.kill()
+        raise RuntimeError("the SITL did not start") from None
+    if not line:
+        await proc.wait()
+        raise RuntimeError(f"the SITL exited with status {proc.returncode}")
+    info = json.loads(line)
+    tcp = next(e for e in info["endpoints"] if e.startswith("tcpin:"))
+    return proc, "tcp:" + tcp.split(":", 1)[1]
+
+
+async def stop_sitl(proc: Any) -> int | None:
+    if proc.returncode is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.terminate()
+        try:
+            await asyncio.wait_for(proc.wait(), 10.0)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+    return int(proc.returncode) if proc.returncode is not None else None
+
+
+async def run_demo(
+    scenario: Scenario,
+    mission_path: str,
+    overrides: Sequence[str],
+    lockstep: bool,
+    speedup: float,
+    out: FsPath | None,
+) -> DemoResult:
+    proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup)
+    service = GuidanceService(
+        scenario,
+        endpoint(conn),
+        Options(
+            autopilot="ardupilot",
+            arm=True,
+            set_mode=True,
+            out=out,
+            disarm_at_end=True,
+            time_scale=1.0 if lockstep else speedup,
+        ),
+    )
+    try:
+        await service.run()
+    finally:
+        code = await stop_sitl(proc)
+    return DemoResult(service, service.metrics(), code)

@@ -1,0 +1,203 @@
+"""Telemetry -> vehicle state, sans I/O.
+
+:class:`Telemetry` locks onto one autopilot (its first heartbeat, or a given system id),
+ignores every other system and component (and counts them, per source), rejects NaN and
+out-of-order data, tracks mode and armed state, and turns LOCAL_POSITION_NED + ATTITUDE into
+a :class:`Pose` (time from the autopilot's own ``time_boot_ms``). Distance-sensor messages
+become the paper's point set (bearings clockwise, as MAVLink's) and expire when stale.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from vfmav.geo import Home
+from vfmav.mavlink import codec as mc
+
+log = logging.getLogger(__name__)
+ATTITUDE_MAX_AGE_S = 0.25
+"""A pose is built only with an ATTITUDE at most this much older than the position."""
+RESTART_BACKSTEP_S = 5.0
+"""time_boot_ms going back by more than this is an autopilot restart, not reordering."""
+NON_AUTOPILOT_TYPES = {
+    mc.mav.MAV_TYPE_GCS,
+    mc.MAV_TYPE_ONBOARD_CONTROLLER,
+    mc.mav.MAV_TYPE_GIMBAL,
+    mc.mav.MAV_TYPE_ADSB,
+    mc.mav.MAV_TYPE_CAMERA,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A fresh vehicle pose in local NED, SI units; ``t_s`` is autopilot time."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+    vx_m_s: float
+    vy_m_s: float
+
+    @property
+    def speed_m_s(self) -> float:
+        """Forward (signed) speed: the velocity along the heading."""
+        return self.vx_m_s * math.cos(self.heading_rad) + self.vy_m_s * math.sin(self.heading_rad)
+
+    @property
+    def ground_speed_m_s(self) -> float:
+        return math.hypot(self.vx_m_s, self.vy_m_s)
+
+    @property
+    def course_rad(self) -> float:
+        return math.atan2(self.vy_m_s, self.vx_m_s)
+
+
+@dataclass
+class TelemetryCounters:
+    foreign: dict[str, int] = field(default_factory=dict)
+    rejected_nan: int = 0
+    out_of_order: int = 0
+    duplicates: int = 0
+    restarts: int = 0
+    poses: int = 0
+
+
+class Telemetry:
+    def __init__(self, target_system: int | None = None) -> None:
+        self.target_system = target_system
+        self.system: int | None = None
+        self.component: int | None = None
+        self.autopilot_type: int | None = None
+        self.custom_mode: int | None = None
+        self.armed = False
+        self.heartbeats = 0
+        self.home: Home | None = None
+        self.pose: Pose | None = None
+        self._attitude: tuple[float, float] | None = None  # (t_s, yaw)
+        self._last_pos_t: float | None = None
+        self._points: dict[tuple[str, int], tuple[float, list[tuple[float, float]]]] = {}
+        self.counters = TelemetryCounters()
+        self.restarted = False
+        self.statustexts: list[str] = []
+
+    # -- identity ---------------------------------------------------------------------------
+    def _from_autopilot(self, msg: Any) -> bool:
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.system is None:
+            if msg.get_type() != "HEARTBEAT":
+                return False
+            if self.target_system is not None and src != self.target_system:
+                return self._foreign(msg)
+            if msg.autopilot == mc.MAV_AUTOPILOT_INVALID or msg.type in NON_AUTOPILOT_TYPES:
+                return False
+            self.system, self.component = src, comp
+            self.autopilot_type = int(msg.autopilot)
+            log.info("locked onto autopilot system %d component %d", src, comp)
+            return True
+        if src == self.system and comp == self.component:
+            return True
+        return self._foreign(msg)
+
+    def _foreign(self, msg: Any) -> bool:
+        if msg.get_type() in ("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"):
+            return False  # a GCS or peer being itself: not telemetry, not a threat
+        key = f"{msg.get_srcSystem()}/{msg.get_srcComponent()}"
+        n = self.counters.foreign.get(key, 0)
+        if n == 0 or n in (10, 1000):
+            log.warning(
+                "ignoring %s from system %s (not the autopilot %s/%s)",
+                msg.get_type(),
+                key,
+                self.system,
+                self.component,
+            )
+        self.counters.foreign[key] = n + 1
+        return False
+
+    # -- input ------------------------------------------------------------------------------
+    def accept(self, msg: Any) -> Pose | None:
+        """Take one message; return a Pose when it makes a fresh one."""
+        if not self._from_autopilot(msg):
+            return None
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self.heartbeats += 1
+            self.custom_mode = int(msg.custom_mode)
+            self.armed = bool(msg.base_mode & mc.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "ATTITUDE":
+            yaw = float(msg.yaw)
+            if not math.isfinite(yaw):
+                self.counters.rejected_nan += 1
+                return None
+            self._attitude = (mc.ms_to_s(msg.time_boot_ms), yaw)
+        elif kind == "LOCAL_POSITION_NED":
+            return self._position(msg)
+        elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+            lat = msg.latitude
+            lon = msg.longitude
+            if kind == "GPS_GLOBAL_ORIGIN" or self.home is None:
+                self.home = Home(mc.e7_to_deg(lat), mc.e7_to_deg(lon), msg.altitude / 1000.0)
+        elif kind == "DISTANCE_SENSOR":
+            pt = mc.distance_sensor_point(msg)
+            self._points[("ds", int(msg.id) * 64 + int(msg.orientation))] = (
+                mc.ms_to_s(msg.time_boot_ms),
+                [pt] if pt else [],
+            )
+        elif kind == "OBSTACLE_DISTANCE":
+            try:
+                pts = mc.obstacle_distance_points(msg)
+            except ValueError as exc:
+                log.warning("%s", exc)
+                return None
+            t = self.pose.t_s if self.pose is not None else 0.0  # time_usec may be any clock
+            self._points[("od", 0)] = (t, pts)
+        elif kind == "STATUSTEXT":
+            text = str(msg.text)
+            self.statustexts.append(text)
+            del self.statustexts[:-20]
+            log.info("autopilot says: %s", text)
+        return None
+
+    def _position(self, msg: Any) -> Pose | None:
+        t = mc.ms_to_s(msg.time_boot_ms)
+        values = (msg.x, msg.y, msg.vx, msg.vy)
+        if not all(math.isfinite(v) for v in values):
+            self.counters.rejected_nan += 1
+            return None
+        if self._last_pos_t is not None and t <= self._last_pos_t:
+            if self._last_pos_t - t > RESTART_BACKSTEP_S:
+                self.counters.restarts += 1
+                self.restarted = True
+                log.warning(
+                    "autopilot time went back from %.1f to %.1f s: it restarted",
+                    self._last_pos_t,
+                    t,
+                )
+                self._attitude = None
+                self._points.clear()
+            elif t == self._last_pos_t:
+                self.counters.duplicates += 1  # the same instant again: not fresh
+                return None
+            else:
+                self.counters.out_of_order += 1
+                return None
+        self._last_pos_t = t
+        if self._attitude is None or abs(t - self._attitude[0]) > ATTITUDE_MAX_AGE_S:
+            return None
+        self.pose = Pose(
+            t, float(msg.x), float(msg.y), self._attitude[1], float(msg.vx), float(msg.vy)
+        )
+        self.counters.poses += 1
+        return self.pose
+
+    def obstacle_points(self, now_s: float, max_age_s: float) -> list[tuple[float, float]]:
+        """Every point not older than ``max_age_s`` (range_m, bearing_rad clockwise)."""
+        out: list[tuple[float, float]] = []
+        for t, pts in self._points.values():
+            if now_s - t <= max_age_s:
+                out.extend(pts)
+        return out

@@ -1,0 +1,549 @@
+"""The guidance service: MAVLink in, virtual-force setpoints out.
+
+One asyncio task group: the link (bytes -> codec -> telemetry), a 1 Hz heartbeat, a
+watchdog for stale poses, a status line, and the mission's state machine. A guidance step
+runs inline when a fresh pose arrives, so pose-in to setpoint-out is one pass through the
+law; a setpoint is only ever sent in answer to a fresh pose (never resent when the loop has
+stalled), except the stop setpoints sent when stopping.
+
+Phases: connect (first autopilot heartbeat) -> configure (stream rates, home) -> wait for
+GUIDED and armed (asking for them only with ``--set-mode`` / ``--arm``) -> guide -> end
+(stop setpoint, then the failsafe mode). The pilot leaving GUIDED pauses guidance and the
+mission clock; a stale pose stops the vehicle and asks for the failsafe mode.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import IO, Any
+
+from vfmav import metrics
+from vfmav.guidance import Guidance, Scenario, build
+from vfmav.law import VehicleState
+from vfmav.mavlink import codec as mc
+from vfmav.mavlink.autopilot import PROFILES, Profile, for_heartbeat
+from vfmav.mavlink.link import Endpoint, Peer
+from vfmav.mavlink.telemetry import Pose, Telemetry
+from vfmav.runlog import RunLog
+
+log = logging.getLogger(__name__)
+mav = mc.mav
+HEARTBEAT_PERIOD_S = 1.0
+COMMAND_TIMEOUT_S = 1.0
+COMMAND_RETRIES = 3
+STOP_SETPOINTS = 3
+LINK_LOST_S = 5.0
+STREAMED = (
+    "LOCAL_POSITION_NED",
+    "ATTITUDE",
+    "GLOBAL_POSITION_INT",
+    "DISTANCE_SENSOR",
+    "OBSTACLE_DISTANCE",
+)
+
+
+class CommandError(Exception):
+    """A COMMAND_LONG was refused or never answered."""
+
+
+class ServiceError(Exception):
+    """The service cannot go on (one line for the user)."""
+
+
+@dataclass
+class Options:
+    autopilot: str = "auto"  # ardupilot | px4 | auto
+    arm: bool = False
+    set_mode: bool = False
+    target_system: int | None = None
+    stale_pose_s: float | None = None  # None: the mission's
+    out: FsPath | None = None
+    time_scale: float = 1.0  # simulated seconds per wall second (for wall-clock timeouts)
+    end_with_failsafe: bool = True
+    disarm_at_end: bool = False
+
+
+@dataclass
+class Stats:
+    latencies_us: list[float] = field(default_factory=list)
+    setpoints: int = 0
+    steps: int = 0
+    stale_stops: int = 0
+    pauses: int = 0
+
+
+class _Commands:
+    """COMMAND_LONG transactions: a future per command id, retries with backoff."""
+
+    def __init__(self, send: Callable[[Any], None], codec: mc.Codec) -> None:
+        self.send = send
+        self.codec = codec
+        self.pending: dict[int, asyncio.Future[int]] = {}
+
+    def on_ack(self, msg: Any) -> None:
+        fut = self.pending.get(int(msg.command))
+        if fut is not None and not fut.done():
+            fut.set_result(int(msg.result))
+
+    async def run(self, target: tuple[int, int], command: int, *params: float) -> int:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        loop = asyncio.get_running_loop()
+        delay = COMMAND_TIMEOUT_S
+        try:
+            for attempt in range(COMMAND_RETRIES):
+                fut: asyncio.Future[int] = loop.create_future()
+                self.pending[command] = fut
+                self.send(
+                    self.codec.mav.command_long_encode(target[0], target[1], command, attempt, *p)
+                )
+                try:
+                    return await asyncio.wait_for(fut, delay)
+                except TimeoutError:
+                    delay *= 1.5
+            raise CommandError(f"command {command} not acknowledged after {COMMAND_RETRIES} tries")
+        finally:
+            self.pending.pop(command, None)
+
+
+class GuidanceService:
+    def __init__(self, scenario: Scenario, endpoint: Endpoint, options: Options) -> None:
+        self.scenario = scenario
+        self.mission = scenario.mission
+        self.endpoint = endpoint
+        self.opt = options
+        self.codec = mc.Codec(1, mc.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.parsers: dict[Peer, mc.Codec] = {}
+        self.telemetry = Telemetry(options.target_system)
+        self.commands = _Commands(self._send, self.codec)
+        self.profile: Profile | None = None
+        self.guidance: Guidance | None = None
+        self.log = RunLog()
+        self.stats = Stats()
+        self.tlog: IO[bytes] | None = None
+        svc = self.mission.service
+        self.stale_s = (
+            options.stale_pose_s if options.stale_pose_s is not None else svc.stale_pose_s
+        )
+        self.phase = "connect"
+        self.mission_t0: float | None = None  # autopilot time the mission clock started
+        self.mission_t = 0.0
+        self.paused_since: float | None = None
+        self.last_pose_t: float | None = None
+        self.last_pose_wall: float | None = None
+        self.last_step_t: float | None = None
+        self.frame: tuple[float, float, float, float, float, float] | None = None
+        self.done = asyncio.Event()
+        self.exit_reason = ""
+        self.pose_event = asyncio.Event()
+        self.stopped_for_stale = False
+        self.dropped_last = 0
+        self.world = scenario.world
+        self._wall_clock = time.monotonic
+
+    # -- wire -------------------------------------------------------------------------------
+    def _send(self, msg: Any) -> None:
+        data = self.codec.encode(msg)
+        self.endpoint.send(data)
+        self._tlog(data)
+
+    def _tlog(self, data: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+
+    def on_data(self, data: bytes, peer: Peer) -> None:
+        t_in = time.perf_counter()
+        parser = self.parsers.get(peer)
+        if parser is None:
+            parser = self.parsers.setdefault(peer, mc.Codec(0, 0))
+        for msg in parser.feed(data):
+            self._tlog(bytes(msg.get_msgbuf()))
+            try:
+                self._on_message(msg, t_in)
+            except Exception:  # one bad message must not take the service down
+                log.exception("message %s not handled", msg.get_type())
+
+    @property
+    def target(self) -> tuple[int, int]:
+        assert self.telemetry.system is not None and self.telemetry.component is not None
+        return self.telemetry.system, self.telemetry.component
+
+    def _on_message(self, msg: Any, t_in: float) -> None:
+        tel = self.telemetry
+        was_locked = tel.system is not None
+        pose = tel.accept(msg)
+        if tel.system is None:
+            return
+        if not was_locked:
+            self.codec.mav.srcSystem = tel.system
+            self.profile = (
+                PROFILES[self.opt.autopilot]
+                if self.opt.autopilot in PROFILES
+                else for_heartbeat(tel.autopilot_type or 0)
+            )
+            log.info("autopilot profile: %s", self.profile.name)
+        if msg.get_type() == "COMMAND_ACK" and msg.get_srcSystem() == tel.system:
+            self.commands.on_ack(msg)
+        if tel.restarted:
+            tel.restarted = False
+            self._on_restart()
+        if pose is not None:
+            self.last_pose_wall = self._wall_clock()
+            self.pose_event.set()
+            self._on_pose(pose, t_in)
+
+    # -- the loop ---------------------------------------------------------------------------
+    @property
+    def guided(self) -> bool:
+        tel = self.telemetry
+        return (
+            self.profile is not None
+            and tel.custom_mode is not None
+            and self.profile.is_guided(tel.custom_mode)
+        )
+
+    def _on_pose(self, pose: Pose, t_in: float) -> None:
+        if self.done.is_set():
+            return
+        if self.phase == "prestream":
+            self._setpoint(0.0, 0.0)  # stream before the mode request (PX4 needs > 1 s)
+            return
+        if self.phase not in ("ready", "active"):
+            return
+        active = self.guided and self.telemetry.armed
+        if not active:
+            if self.phase == "active" and self.paused_since is None:
+                self.paused_since = pose.t_s
+                self.stats.pauses += 1
+                log.warning("vehicle left GUIDED/armed: guidance paused (no setpoints)")
+            assert self.profile is not None
+            if self.mission_t0 is None or self.profile.name == "px4":
+                # before the mission (and on PX4, whose OFFBOARD needs a live stream to be
+                # re-entered) a stop setpoint answers each pose: the vehicle holds still if
+                # the pilot switches over before guidance takes it
+                self._setpoint(0.0, 0.0)
+            return
+        if self.stopped_for_stale:
+            log.info("pose is back and the vehicle is in GUIDED again: guidance resumes")
+            self.stopped_for_stale = False
+        if self.mission_t0 is None:
+            self._start_mission(pose)
+        if self.paused_since is not None:
+            assert self.mission_t0 is not None
+            self.mission_t0 += pose.t_s - self.paused_since  # the clock stood still
+            self.paused_since = None
+            log.info("back in GUIDED: guidance resumes")
+            if self.guidance is not None:
+                self.guidance.reset()
+        self.phase = "active"
+        assert self.mission_t0 is not None and self.guidance is not None
+        t = pose.t_s - self.mission_t0
+        dt = (pose.t_s - self.last_step_t) if self.last_step_t is not None else self.scenario.dt_s
+        if not 0.0 < dt <= 1.0:
+            dt = self.scenario.dt_s
+        self.last_step_t = pose.t_s
+        state = self._mission_frame(pose)
+        points = self.telemetry.obstacle_points(pose.t_s, self.mission.service.obstacle_expiry_s)
+        step = self.guidance.step(t, state, points if self.scenario.avoidance else (), dt)
+        cmd = step.command
+        self._setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s)
+        self.stats.latencies_us.append((time.perf_counter() - t_in) * 1e6)
+        del self.stats.latencies_us[:-100_000]
+        self.stats.steps += 1
+        self.mission_t = t
+        clearance = self.world.clearance(state.x_m, state.y_m) if self.world.obstacles else math.inf
+        self.log.append(t, state, step, clearance)
+        self._nearest = cmd.obstacle.nearest_m if cmd.obstacle else math.inf
+        if t >= self.scenario.duration_s or (
+            step.match.at_end and state.speed_m_s < 0.05 and self.scenario.trajectory is None
+        ):
+            self.exit_reason = "mission complete"
+            self.done.set()
+
+    def _setpoint(self, speed: float, yaw_rate: float) -> None:
+        if self.telemetry.system is None:
+            return
+        pose = self.telemetry.pose
+        ms = mc.s_to_ms(pose.t_s) if pose is not None else 0
+        self._send(mc.setpoint_body_velocity(self.codec, ms, *self.target, speed, yaw_rate))
+        self.stats.setpoints += 1
+
+    def _start_mission(self, pose: Pose) -> None:
+        self.mission_t0 = pose.t_s
+        svc = self.mission.service
+        if svc.anchor == "start":
+            s = self.mission.vehicle.start
+            # mission frame -> NED: rotate by (psi_actual - psi_start) about the start point
+            self.frame = (pose.x_m, pose.y_m, pose.heading_rad, s.x_m, s.y_m, s.heading_rad)
+        log.info(
+            "mission %s starts (t0 = %.2f s autopilot time, anchor %s)",
+            self.mission.name,
+            pose.t_s,
+            svc.anchor,
+        )
+
+    def _mission_frame(self, pose: Pose) -> VehicleState:
+        x, y, h = pose.x_m, pose.y_m, pose.heading_rad
+        vx, vy = pose.vx_m_s, pose.vy_m_s
+        if self.frame is not None:
+            px, py, ph, sx, sy, sh = self.frame
+            rot = sh - ph
+            c, s = math.cos(rot), math.sin(rot)
+            dx, dy = x - px, y - py
+            x, y = sx + c * dx - s * dy, sy + s * dx + c * dy
+            vx, vy = c * vx - s * vy, s * vx + c * vy
+            h = h + rot
+        speed = vx * math.cos(h) + vy * math.sin(h)
+        return VehicleState(x, y, math.atan2(math.sin(h), math.cos(h)), speed)
+
+    def _on_restart(self) -> None:
+        log.error("autopilot restarted mid-mission: guidance stops")
+        self.exit_reason = "autopilot restarted"
+        self.mission_t0 = None
+        self.phase = "ready"
+        self.paused_since = None
+
+    # -- tasks ------------------------------------------------------------------------------
+    async def _heartbeats(self) -> None:
+        while True:
+            self._send(
+                self.codec.mav.heartbeat_encode(
+                    mc.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mc.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mav.MAV_STATE_ACTIVE,
+                )
+            )
+            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+
+    async def _watchdog(self) -> None:
+        period = min(0.05, self.stale_s / 5.0)
+        wall_stale = self.stale_s / self.opt.time_scale
+        while True:
+            await asyncio.sleep(period)
+            if self.phase != "active" or self.paused_since is not None or self.stopped_for_stale:
+                continue
+            if self.last_pose_wall is None:
+                continue
+            age = self._wall_clock() - self.last_pose_wall
+            if age > wall_stale:
+                self.stopped_for_stale = True
+                self.stats.stale_stops += 1
+                log.error(
+                    "POSE STALE: no fresh pose for %.2f s (limit %.2f s): stop setpoint "
+                    "sent, asking for %s",
+                    age,
+                    wall_stale,
+                    self.mission.service.failsafe_mode,
+                )
+                self._stop_setpoints()
+                await self._failsafe()
+                self.paused_since = self.telemetry.pose.t_s if self.telemetry.pose else None
+
+    def _stop_setpoints(self) -> None:
+        for _ in range(STOP_SETPOINTS):
+            self._setpoint(0.0, 0.0)
+
+    async def _failsafe(self) -> None:
+        assert self.profile is not None
+        mode = self.profile.failsafe_mode(self.mission.service.failsafe_mode)
+        if mode is None:
+            return
+        try:
+            result = await self.commands.run(
+                self.target, mav.MAV_CMD_DO_SET_MODE, *self.profile.set_mode_params(mode)
+            )
+            if result != mav.MAV_RESULT_ACCEPTED:
+                log.error(
+                    "the autopilot refused %s (result %d)",
+                    self.mission.service.failsafe_mode,
+                    result,
+                )
+        except CommandError as exc:
+            log.error("failsafe mode request: %s", exc)
+
+    async def _status(self) -> None:
+        period = self.mission.service.status_period_s
+        while True:
+            await asyncio.sleep(period)
+            log.info("%s", self.status_line())
+
+    def status_line(self) -> str:
+        tel = self.telemetry
+        mode = (
+            self.profile.mode_name(tel.custom_mode)
+            if self.profile and tel.custom_mode is not None
+            else "?"
+        )
+        link = "no pose yet"
+        if self.last_pose_wall is not None:
+            age = self._wall_clock() - self.last_pose_wall
+            link = f"pose age {age:.2f} s"
+        rows = self.log.rows
+        err = (
+            f"tracking {rows[-1][-3]:.2f} m, cross-track {abs(rows[-1][-2]):.2f} m" if rows else "-"
+        )
+        near = getattr(self, "_nearest", math.inf)
+        obs = f"nearest obstacle {near:.1f} m" if math.isfinite(near) else "no obstacle seen"
+        dropped = sum(p.stats.bad_frames for p in self.parsers.values())
+        foreign = sum(tel.counters.foreign.values())
+        return (
+            f"[{self.phase}] {mode} {'armed' if tel.armed else 'disarmed'} | {link} | "
+            f"t {self.mission_t:.1f}/{self.scenario.duration_s:.0f} s | {err} | {obs} | "
+            f"dropped {dropped} frames, {foreign} foreign, {tel.counters.out_of_order} "
+            f"out of order"
+        )
+
+    async def _configure(self) -> None:
+        rate = self.mission.service.telemetry_rate_hz
+        interval_us = 1e6 / rate
+        fallback = False
+        for name in STREAMED:
+            msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+            try:
+                result = await self.commands.run(
+                    self.target, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us
+                )
+            except CommandError:
+                result = -1
+            if result != mav.MAV_RESULT_ACCEPTED:
+                fallback = True
+                log.warning("SET_MESSAGE_INTERVAL for %s refused (%d)", name, result)
+        if fallback:
+            log.warning("falling back to REQUEST_DATA_STREAM at %.0f Hz", rate)
+            for stream in (
+                mav.MAV_DATA_STREAM_POSITION,
+                mav.MAV_DATA_STREAM_EXTRA1,
+                mav.MAV_DATA_STREAM_EXTRA3,
+            ):
+                self._send(
+                    self.codec.mav.request_data_stream_encode(
+                        self.target[0], self.target[1], stream, round(rate), 1
+                    )
+                )
+        if self.mission.reference.waypoints_deg:
+            await self._get_home()
+
+    async def _get_home(self) -> None:
+        for _ in range(5):
+            if self.telemetry.home is not None:
+                break
+            with contextlib.suppress(CommandError):
+                await self.commands.run(
+                    self.target, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+                )
+            await asyncio.sleep(0.2)
+        if self.telemetry.home is None:
+            raise ServiceError(
+                "the mission's waypoints are in degrees but the autopilot sent no GPS_GLOBAL_ORIGIN"
+            )
+        self.scenario = build(self.mission, self.telemetry.home)
+        log.info("waypoints projected about the autopilot's origin %s", self.telemetry.home)
+
+    async def _engage(self) -> None:
+        assert self.profile is not None
+        p = self.profile
+        tel = self.telemetry
+        if self.opt.set_mode and not self.guided:
+            self.phase = "prestream"
+            await asyncio.sleep(p.prestream_s / self.opt.time_scale)
+            log.info("asking for %s", p.mode_name(p.guided_mode))
+            result = await self.commands.run(
+                self.target, mav.MAV_CMD_DO_SET_MODE, *p.set_mode_params(p.guided_mode)
+            )
+            if result != mav.MAV_RESULT_ACCEPTED:
+                raise ServiceError(f"the autopilot refused the guided mode (result {result})")
+        if self.opt.arm and not tel.armed:
+            log.info("arming")
+            result = await self.commands.run(self.target, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if result != mav.MAV_RESULT_ACCEPTED:
+                raise ServiceError(f"the autopilot refused to arm (result {result})")
+        self.phase = "ready"
+        said = self._wall_clock() - 3.0  # first word after 2 s: a heartbeat may be on its way
+        while not (self.guided and tel.armed):
+            now = self._wall_clock()
+            if now - said > 5.0:
+                said = now
+                need = [
+                    w
+                    for w, ok in (
+                        ("switch the vehicle to " + p.mode_name(p.guided_mode), self.guided),
+                        ("arm it", tel.armed),
+                    )
+                    if not ok
+                ]
+                log.warning("waiting for the pilot to %s", " and ".join(need))
+            await asyncio.sleep(0.05)
+
+    async def _main(self) -> None:
+        t_wait = self._wall_clock()
+        while self.telemetry.system is None:
+            if self._wall_clock() - t_wait > 30.0:
+                raise ServiceError(f"no autopilot heartbeat on {self.endpoint.description}")
+            await asyncio.sleep(0.05)
+        self.phase = "configure"
+        await self._configure()
+        self.guidance = Guidance(self.scenario)
+        self.world = self.scenario.world
+        await self._engage()
+        await self.done.wait()
+        log.info("%s: stopping the vehicle", self.exit_reason)
+
+    async def run(self) -> str:
+        """Run until the mission ends (or is cancelled); always leaves the vehicle stopped."""
+        if self.opt.out is not None:
+            self.tlog = (self.opt.out / f"{self.mission.name}.tlog").open("wb")
+        await self.endpoint.open(self.on_data)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tasks = [
+                    tg.create_task(self._heartbeats()),
+                    tg.create_task(self._watchdog()),
+                    tg.create_task(self._status()),
+                ]
+                try:
+                    await self._main()
+                finally:
+                    for t in tasks:
+                        t.cancel()
+        finally:
+            await self._shutdown()
+        return self.exit_reason
+
+    async def _shutdown(self) -> None:
+        controlling = self.phase in ("active", "ready") and self.telemetry.system is not None
+        if controlling:
+            self._stop_setpoints()
+            if self.opt.end_with_failsafe:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(self._failsafe(), 5.0)
+            if self.opt.disarm_at_end:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(
+                        self.commands.run(self.target, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0), 3.0
+                    )
+        self.phase = "stopped"
+        await self.endpoint.close()
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None
+        log.info("%s", self.status_line())
+
+    def metrics(self) -> dict[str, Any]:
+        if not self.log.rows:
+            return {}
+        return metrics.compute(self.log.series(bool(self.world.obstacles)), self.scenario.path)
+
+    def latency_summary(self) -> dict[str, float]:
+        lat = sorted(self.stats.latencies_us)
+        if not lat:
+            return {}
+        return {"latency_p50_us": lat[len(lat) // 2], "latency_p99_us": lat[int(len(lat) * 0.99)]}
