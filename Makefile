@@ -22,7 +22,7 @@ test: lint
 	$(BIN)/python -m pytest -q
 
 demo: venv
-	$(BIN)/vfmav sim configs/paper_path_following.yaml --out out/
+	$(BIN)/vfmav demo configs/paper_path_following.yaml --lockstep --out out/
 
 bench: venv
 	$(BIN)/python benchmarks/bench.py

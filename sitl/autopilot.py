@@ -494,7 +494,8 @@ class Autopilot:
                 )
             ]
         if name == "SYS_STATUS":
-            present = mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            present = (mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                       | mav.MAV_SYS_STATUS_GEOFENCE)  # no fence breached: healthy
             return [
                 m.sys_status_encode(present, present, present, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
             ]

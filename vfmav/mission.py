@@ -208,7 +208,7 @@ class ObstacleScanSpec:
     enabled: bool = True
     bins: int = 72
     increment_deg: float = num(2.5, 0.0, 90.0, lo_open=True)
-    angle_offset_deg: float = num(-90.0, -180.0, 180.0)
+    angle_offset_deg: float = num(-88.75, -180.0, 180.0)
     min_m: float = num(0.2, 0.0, 600.0)
     max_m: float = num(200.0, 0.0, 650.0, lo_open=True)
     rate_hz: float = num(10.0, 0.0, 100.0, lo_open=True)
@@ -449,9 +449,22 @@ def from_dict(data: Mapping[str, Any], source: str = "<mission>") -> Mission:
 
 def _check(m: Mission, loader: _Loader) -> None:
     """Cross-field checks, each naming the field it is about."""
+    from itertools import pairwise
+
+    from vfmav import geo  # waypoints in degrees are projected as the offline build does
+
+    name = m.name
+    if not name or name.startswith(".") or any(ch in "/\\" or ord(ch) < 32 for ch in name):
+        raise loader.fail(
+            "name",
+            f"must be usable as a file name (not empty, no / or \\, no control characters, "
+            f"not starting with .), got {name!r}",
+        )
     ref = m.reference
     if ref.mode == "trajectory" and ref.shape != "curve":
         raise loader.fail("reference.shape", "a trajectory must be a curve (give segments)")
+    # the largest |omega_r| of a reference that moves (for eq. 16 below), and where it is
+    omega_max, omega_where = 0.0, ""
     if ref.shape == "curve":
         if not ref.segments:
             raise loader.fail("reference.segments", "a curve needs at least one segment")
@@ -469,31 +482,73 @@ def _check(m: Mission, loader: _Loader) -> None:
                     f"sim.duration_s ({m.sim.duration_s:g} s)",
                 )
             t1 = t0 + (seg.duration_s if seg.duration_s is not None else m.sim.duration_s - t0)
+            # sampled every <= 0.05 s (at most 2001 samples), ends and midpoint included
+            n = 2 * min(1000, max(16, math.ceil((t1 - t0) / 0.1)))
             try:
-                for t in (t0, 0.5 * (t0 + t1), t1):
-                    seg.yaw_rate_rad_s(t)
+                peak = max(abs(seg.yaw_rate_rad_s(t0 + (t1 - t0) * j / n)) for j in range(n + 1))
             except expr.ExpressionError as exc:
                 raise loader.fail(f"reference.segments[{i}].yaw_rate_rad_s", str(exc)) from None
+            if seg.speed_m_s > 0.0 and peak > omega_max:  # at speed 0 there is no circle
+                omega_max, omega_where = peak, f"reference.segments[{i}]"
             t0 = t1
         if all(seg.speed_m_s == 0.0 for seg in ref.segments):
             raise loader.fail(
                 "reference.segments", "every segment has speed 0: the curve has no length"
             )
     elif ref.shape == "waypoints":
-        if len(ref.waypoints_m) < 2:
+        if ref.waypoints_m and ref.waypoints_deg:
             raise loader.fail(
-                "reference.waypoints_m", "a waypoint path needs at least two waypoints"
+                "reference.waypoints_deg", "give waypoints_m or waypoints_deg, not both"
             )
+        key = "waypoints_deg" if ref.waypoints_deg else "waypoints_m"
+        if len(ref.waypoints_deg or ref.waypoints_m) < 2:
+            raise loader.fail(f"reference.{key}", "a waypoint path needs at least two waypoints")
+        for i, (lat, lon) in enumerate(ref.waypoints_deg):
+            if not -90.0 <= lat <= 90.0:
+                raise loader.fail(
+                    f"reference.waypoints_deg[{i}]",
+                    f"latitude must be within -90..90 (got {lat:g})",
+                )
+            if not -180.0 <= lon <= 180.0:
+                raise loader.fail(
+                    f"reference.waypoints_deg[{i}]",
+                    f"longitude must be within -180..180 (got {lon:g})",
+                )
         if ref.speed_m_s <= 0.0:
             raise loader.fail("reference.speed_m_s", "must be > 0 for a waypoint path")
+        if ref.corner_radius_m > 0.0:  # a rounded corner is an arc at omega_r = v / radius
+            h = m.sitl.home
+            home = geo.Home(h.lat_deg, h.lon_deg, h.alt_m)
+            pts = ref.waypoints_m or tuple(geo.to_ned(home, *p) for p in ref.waypoints_deg)
+            legs = [(b[0] - a[0], b[1] - a[1]) for a, b in pairwise(pts) if a != b]
+            if any(
+                abs(math.remainder(math.atan2(v[1], v[0]) - math.atan2(u[1], u[0]), math.tau))
+                >= 1e-9
+                for u, v in pairwise(legs)
+            ):
+                omega_max = ref.speed_m_s / ref.corner_radius_m
+                omega_where = "the corners (reference.corner_radius_m)"
     elif ref.shape == "circle":
         if ref.circle is None:
             raise loader.fail("reference.circle", "a circle path needs centre_m and radius_m")
         if ref.speed_m_s <= 0.0:
             raise loader.fail("reference.speed_m_s", "must be > 0 for a circle path")
+        omega_max, omega_where = ref.speed_m_s / ref.circle.radius_m, "reference.circle"
+    # eq. 16: without Fc the vehicle holds a circle at the steady offset
+    # r_s = r omega_r^2 / (k - omega_r^2), which exists only for k > omega_r^2
+    g = m.guidance
+    if not g.centripetal and omega_max > 0.0 and g.k <= omega_max**2:
+        raise loader.fail(
+            "guidance.k",
+            f"k must exceed omega_r^2 = {omega_max**2:.4g} (eq. 16) when guidance.centripetal "
+            f"is false (got {g.k:g}; |omega_r| reaches {omega_max:.4g} rad/s in {omega_where})",
+        )
     lim = m.vehicle.limits
     if lim.speed_min_m_s > lim.speed_max_m_s:
-        raise loader.fail("vehicle.limits.speed_min_m_s", "is above speed_max_m_s")
+        raise loader.fail(
+            "vehicle.limits.speed_min_m_s",
+            f"is above speed_max_m_s ({lim.speed_min_m_s:g} > {lim.speed_max_m_s:g})",
+        )
     if not 1 <= m.avoidance.scanner.beams <= 10000:
         raise loader.fail(
             "avoidance.scanner.beams", f"must be 1..10000 (got {m.avoidance.scanner.beams})"

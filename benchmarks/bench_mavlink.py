@@ -1,0 +1,115 @@
+"""MAVLink figures for `make bench`: SITL lockstep throughput, the demo end to end, the
+service's pose-to-setpoint latency and its CPU use at 50 Hz telemetry."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from vfmav.demo import start_sitl, stop_sitl  # noqa: E402
+from vfmav.mavlink import codec as mc  # noqa: E402
+
+MISSION = ROOT / "configs" / "paper_path_following.yaml"
+
+
+async def trivial_lockstep(seconds: float = 90.0) -> dict[str, float]:
+    """A trivial controller (constant setpoint) answering each pose frame, lockstep."""
+    proc, conn = await start_sitl(str(MISSION), [], True, 1.0)
+    host, port = conn.split(":")[1:]
+    reader, writer = await asyncio.open_connection(host, int(port))
+    codec = mc.Codec(255, 190)
+    mav = mc.mav
+
+    def send(msg: Any) -> None:
+        writer.write(codec.encode(msg))
+
+    send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                 mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000, 0, 0, 0, 0, 0))
+    send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 15, 0, 0, 0, 0, 0))
+    send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    t_start = None
+    frames = 0
+    t_sim = 0.0
+    while t_sim < seconds:
+        data = await reader.read(65536)
+        if not data:
+            break
+        for m in codec.feed(data):
+            if m.get_type() != "LOCAL_POSITION_NED" or m.get_srcSystem() != 1:
+                continue
+            t_sim = m.time_boot_ms / 1000.0
+            if t_sim > 0 and t_start is None:
+                t_start = time.perf_counter()
+            frames += 1
+            send(mc.setpoint_body_velocity(codec, m.time_boot_ms, 1, 1, 5.0, 0.1))
+    wall = time.perf_counter() - (t_start or time.perf_counter())
+    writer.close()
+    await stop_sitl(proc)
+    return {"sitl_lockstep_90s_wall_s": wall, "sitl_lockstep_speedup_x": seconds / wall,
+            "sitl_lockstep_frames": float(frames)}
+
+
+def demo_lockstep() -> dict[str, Any]:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "vfmav.cli", "demo", str(MISSION), "--lockstep",
+                        "--json"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    m = json.loads(r.stdout)
+    nlgl = subprocess.run([sys.executable, "-m", "vfmav.cli", "demo", str(MISSION), "--lockstep",
+                           "--json", "--law", "nlgl"], capture_output=True, text=True,
+                          timeout=600, cwd=ROOT)
+    n = json.loads(nlgl.stdout)
+    return {
+        "demo_eq20_lockstep_total_wall_s": wall,
+        "demo_eq20_vf_max_cross_track_m": m["max_cross_track_m"],
+        "demo_eq20_nlgl_max_cross_track_m": n["max_cross_track_m"],
+        "demo_eq20_nlgl_over_vf": n["max_cross_track_m"] / m["max_cross_track_m"],
+        "latency_pose_to_setpoint_p50_us": m.get("latency_p50_us"),
+        "latency_pose_to_setpoint_p99_us": m.get("latency_p99_us"),
+    }
+
+
+async def service_cpu(seconds: float = 20.0) -> dict[str, float]:
+    """`vfmav run` against a real-time SITL streaming 50 Hz: the service's CPU share."""
+    proc, conn = await start_sitl(str(MISSION), ["sim.duration_s=600"], False, 1.0)
+    run = subprocess.Popen([sys.executable, "-m", "vfmav.cli", "run", str(MISSION),
+                            "--connect", conn, "--arm", "--set-mode",
+                            "--set", "sim.duration_s=600"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    await asyncio.sleep(5.0)  # start-up (imports, handshake) is not the steady state
+
+    def cpu_s(pid: int) -> float:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    c0, t0 = cpu_s(run.pid), time.monotonic()
+    await asyncio.sleep(seconds)
+    c1, t1 = cpu_s(run.pid), time.monotonic()
+    run.terminate()
+    run.wait(20)
+    await stop_sitl(proc)
+    return {"service_cpu_percent_of_one_core_at_50hz": 100.0 * (c1 - c0) / (t1 - t0)}
+
+
+def run() -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    out.update(asyncio.run(trivial_lockstep()))
+    out.update(demo_lockstep())
+    out.update(asyncio.run(service_cpu()))
+    out["bench_self_max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))
