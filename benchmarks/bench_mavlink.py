@@ -22,7 +22,7 @@ from vfmav.mavlink import codec as mc  # noqa: E402
 MISSION = ROOT / "configs" / "paper_path_following.yaml"
 
 
-async def trivial_lockstep(seconds: float = 90.0) -> dict[str, float]:
+async def trivial_lockstep(seconds: float = 90.0, rate_hz: float = 50.0) -> dict[str, float]:
     """A trivial controller (constant setpoint) answering each pose frame, lockstep."""
     proc, conn = await start_sitl(str(MISSION), [], True, 1.0)
     host, port = conn.split(":")[1:]
@@ -34,7 +34,7 @@ async def trivial_lockstep(seconds: float = 90.0) -> dict[str, float]:
         writer.write(codec.encode(msg))
 
     send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                 mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000, 0, 0, 0, 0, 0))
+                                 mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / rate_hz, 0, 0, 0, 0, 0))
     send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 15, 0, 0, 0, 0, 0))
     send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     t_start = None
@@ -55,8 +55,9 @@ async def trivial_lockstep(seconds: float = 90.0) -> dict[str, float]:
     wall = time.perf_counter() - (t_start or time.perf_counter())
     writer.close()
     await stop_sitl(proc)
-    return {"sitl_lockstep_90s_wall_s": wall, "sitl_lockstep_speedup_x": seconds / wall,
-            "sitl_lockstep_frames": float(frames)}
+    tag = f"sitl_lockstep_90s_{rate_hz:g}hz"
+    return {f"{tag}_wall_s": wall, f"{tag}_speedup_x": seconds / wall,
+            f"{tag}_frames": float(frames)}
 
 
 def demo_lockstep() -> dict[str, Any]:
@@ -104,7 +105,8 @@ async def service_cpu(seconds: float = 20.0) -> dict[str, float]:
 
 def run() -> dict[str, Any]:
     out: dict[str, Any] = {}
-    out.update(asyncio.run(trivial_lockstep()))
+    out.update(asyncio.run(trivial_lockstep(rate_hz=50.0)))
+    out.update(asyncio.run(trivial_lockstep(rate_hz=10.0)))
     out.update(demo_lockstep())
     out.update(asyncio.run(service_cpu()))
     out["bench_self_max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

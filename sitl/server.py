@@ -32,14 +32,19 @@ class Pacing:
     duration_s: float | None = None
 
 
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class SitlServer:
     def __init__(self, autopilot: Autopilot, endpoints: list[Endpoint], pacing: Pacing) -> None:
         self.ap = autopilot
         self.endpoints = endpoints
         self.pacing = pacing
         self.parsers: dict[Peer, mc.Codec] = {}
-        self._reply = asyncio.Event()
-        self.ap.on_setpoint = self._reply.set
+        self._reply: asyncio.Future[None] | None = None
+        self.ap.on_setpoint = self._replied
         self.lockstep_misses = 0
         self.stopped = asyncio.Event()
         self.dropped = 0
@@ -77,21 +82,49 @@ class SitlServer:
                     ep.send(raw, peer)
 
     def flush(self) -> None:
+        """Encode what the autopilot queued; one write per destination (fewer syscalls)."""
         out = self.ap.outbox
         if not out:
             return
         self.ap.outbox = []
+        everyone: list[bytes] = []
+        direct: dict[Peer, list[bytes]] = {}
         for msg, peer in out:
             data = self.ap.codec.encode(msg)
             if peer is None:
-                for ep in self.endpoints:
-                    ep.send(data)
+                everyone.append(data)
             else:
-                for ep in self.endpoints:
-                    if ep.description == peer[0]:
-                        ep.send(data, peer)
+                direct.setdefault(peer, []).append(data)
+        if everyone:
+            blob = b"".join(everyone)
+            for ep in self.endpoints:
+                ep.send(blob)
+        for peer, chunks in direct.items():
+            for ep in self.endpoints:
+                if ep.description == peer[0]:
+                    ep.send(b"".join(chunks), peer)
 
     # -- the loop ---------------------------------------------------------------------------
+    def _replied(self) -> None:
+        if self._reply is not None and not self._reply.done():
+            self._reply.set_result(None)
+
+    async def _await_reply(self, loop: asyncio.AbstractEventLoop, timeout_s: float) -> None:
+        """Wait for the setpoint answering the last pose frame (a bare future and a timer:
+        this runs once per frame, so it is kept cheap)."""
+        if not self.ap.awaiting_reply:
+            return
+        fut: asyncio.Future[None] = loop.create_future()
+        self._reply = fut
+        timer = loop.call_later(timeout_s, _resolve, fut)
+        try:
+            await fut
+        finally:
+            timer.cancel()
+            self._reply = None
+        if self.ap.awaiting_reply:  # the timer fired
+            self.lockstep_misses += 1
+            self.ap.awaiting_reply = False
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
         p = self.pacing
@@ -120,12 +153,7 @@ class SitlServer:
                 lockstepping = now_lockstep
                 wall0, t0 = loop.time(), ap.t_s
             if lockstepping and ap.awaiting_reply:
-                self._reply.clear()
-                try:
-                    await asyncio.wait_for(self._reply.wait(), p.lockstep_timeout_s)
-                except TimeoutError:
-                    self.lockstep_misses += 1
-                    ap.awaiting_reply = False
+                await self._await_reply(loop, p.lockstep_timeout_s)
                 since_yield = 0
             ap.step()
             self.flush()

@@ -232,7 +232,7 @@ class SitlSpec:
     obstacle_distance: ObstacleScanSpec = ObstacleScanSpec()
     noise: NoiseSpec = NoiseSpec()
     guided_timeout_s: float = num(3.0, 0.0, 600.0, lo_open=True)
-    physics_rate_hz: float = num(400.0, 10.0, 5000.0)
+    physics_rate_hz: float = num(200.0, 10.0, 5000.0)
     seed: int = 0
 
 

@@ -9,7 +9,7 @@ the arc the step's speed and yaw rate describe. Pure: no clock, no I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from vfmav.geometry import wrap_pi
 from vfmav.law import Limits
@@ -74,6 +74,4 @@ class Unicycle:
         else:
             x = state.x_m + v * dt_s * math.cos(psi + 0.5 * dpsi)
             y = state.y_m + v * dt_s * math.sin(psi + 0.5 * dpsi)
-        return replace(
-            state, x_m=x, y_m=y, heading_rad=wrap_pi(psi + dpsi), speed_m_s=v, yaw_rate_rad_s=w
-        )
+        return UnicycleState(x, y, wrap_pi(psi + dpsi), v, w)

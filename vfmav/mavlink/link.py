@@ -23,7 +23,6 @@ Peer = tuple[str, Any]
 """(endpoint description, address or connection id): who sent, whom to answer."""
 OnData = Callable[[bytes, Peer], None]
 MAX_UDP_PEERS = 16
-TCP_READ_BYTES = 65536
 RECONNECT_MAX_S = 2.0
 
 
@@ -147,35 +146,38 @@ class UdpEndpoint(Endpoint):
             await asyncio.sleep(0)
 
 
-class _Stream:
-    """One TCP connection: a reader task feeding on_data, a writer."""
+class _Stream(asyncio.Protocol):
+    """One TCP connection: bytes go straight from ``data_received`` to ``on_data``."""
 
-    def __init__(
-        self,
-        reader: asyncio.StreamReader,
-        writer: asyncio.StreamWriter,
-        peer: Peer,
-        on_data: OnData,
-    ) -> None:
-        self.reader, self.writer, self.peer, self.on_data = reader, writer, peer, on_data
+    def __init__(self, peer_of: Callable[[_Stream], Peer], on_data: OnData,
+                 on_lost: Callable[[_Stream], None]) -> None:
+        self.peer_of, self.on_data, self.on_lost = peer_of, on_data, on_lost
+        self.transport: asyncio.Transport | None = None
+        self.peer: Peer = ("", 0)
+        self.closed = asyncio.get_running_loop().create_future()
 
-    async def pump(self) -> None:
-        try:
-            while True:
-                data = await self.reader.read(TCP_READ_BYTES)
-                if not data:
-                    break
-                self.on_data(data, self.peer)
-        except (ConnectionError, OSError) as exc:
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        self.peer = self.peer_of(self)
+
+    def data_received(self, data: bytes) -> None:
+        self.on_data(data, self.peer)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if exc is not None:
             log.debug("%s: %s", self.peer[0], exc)
-        finally:
-            self.writer.close()
-            with contextlib.suppress(ConnectionError, OSError):
-                await self.writer.wait_closed()
+        if not self.closed.done():
+            self.closed.set_result(None)
+        self.on_lost(self)
 
     def send(self, data: bytes) -> None:
-        if not self.writer.is_closing():
-            self.writer.write(data)
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.write(data)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
 
 
 class TcpServerEndpoint(Endpoint):
@@ -183,24 +185,25 @@ class TcpServerEndpoint(Endpoint):
         self.addr = addr
         self.server: asyncio.Server | None = None
         self.clients: dict[int, _Stream] = {}
-        self.tasks: set[asyncio.Task[None]] = set()
         self._next = 0
         self.description = f"tcpin:{addr.host}:{addr.port}"
 
     async def open(self, on_data: OnData) -> None:
-        async def accept(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        def peer_of(stream: _Stream) -> Peer:
             self._next += 1
-            cid = self._next
-            stream = _Stream(reader, writer, (self.description, cid), on_data)
-            self.clients[cid] = stream
-            log.info("%s: client %s connected", self.description, writer.get_extra_info("peername"))
-            try:
-                await stream.pump()
-            finally:
-                self.clients.pop(cid, None)
-                log.info("%s: client %s left", self.description, cid)
+            self.clients[self._next] = stream
+            assert stream.transport is not None
+            log.info("%s: client %s connected", self.description,
+                     stream.transport.get_extra_info("peername"))
+            return (self.description, self._next)
 
-        self.server = await asyncio.start_server(accept, self.addr.host, self.addr.port)
+        def lost(stream: _Stream) -> None:
+            self.clients.pop(stream.peer[1], None)
+            log.info("%s: client %s left", self.description, stream.peer[1])
+
+        loop = asyncio.get_running_loop()
+        self.server = await loop.create_server(lambda: _Stream(peer_of, on_data, lost),
+                                               self.addr.host, self.addr.port)
         host, port = self.server.sockets[0].getsockname()[:2]
         self.description = f"tcpin:{host}:{port}"
 
@@ -220,7 +223,7 @@ class TcpServerEndpoint(Endpoint):
         if self.server is not None:
             self.server.close()
         for stream in list(self.clients.values()):
-            stream.writer.close()
+            stream.close()
         if self.server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self.server.wait_closed(), 1.0)
@@ -234,31 +237,32 @@ class TcpClientEndpoint(Endpoint):
         self.description = f"tcp:{addr.host}:{addr.port}"
         self.stream: _Stream | None = None
         self.task: asyncio.Task[None] | None = None
-        self.connected = asyncio.Event()
+
+    async def _connect(self, on_data: OnData) -> _Stream:
+        loop = asyncio.get_running_loop()
+        _, proto = await loop.create_connection(
+            lambda: _Stream(lambda _s: (self.description, 0), on_data, lambda _s: None),
+            self.addr.host, self.addr.port)
+        return proto
 
     async def open(self, on_data: OnData) -> None:
-        reader, writer = await asyncio.open_connection(self.addr.host, self.addr.port)
-        self.stream = _Stream(reader, writer, (self.description, 0), on_data)
-        self.connected.set()
+        self.stream = await self._connect(on_data)
         self.task = asyncio.create_task(self._run(on_data))
 
     async def _run(self, on_data: OnData) -> None:
         delay = 0.1
         while True:
             if self.stream is not None:
-                await self.stream.pump()
+                await self.stream.closed
                 self.stream = None
-                self.connected.clear()
                 log.warning("%s: connection lost; reconnecting", self.description)
             await asyncio.sleep(delay)
             try:
-                reader, writer = await asyncio.open_connection(self.addr.host, self.addr.port)
+                self.stream = await self._connect(on_data)
             except OSError:
                 delay = min(delay * 2.0, RECONNECT_MAX_S)
                 continue
             delay = 0.1
-            self.stream = _Stream(reader, writer, (self.description, 0), on_data)
-            self.connected.set()
             log.info("%s: reconnected", self.description)
 
     def peers(self) -> list[Peer]:
@@ -274,9 +278,9 @@ class TcpClientEndpoint(Endpoint):
             with contextlib.suppress(asyncio.CancelledError):
                 await self.task
         if self.stream is not None:
-            self.stream.writer.close()
-            with contextlib.suppress(ConnectionError, OSError):
-                await self.stream.writer.wait_closed()
+            self.stream.close()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self.stream.closed, 1.0)
 
 
 class SerialEndpoint(Endpoint):
