@@ -33,10 +33,27 @@ async def trivial_lockstep(seconds: float = 90.0, rate_hz: float = 50.0) -> dict
     def send(msg: Any) -> None:
         writer.write(codec.encode(msg))
 
-    send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                 mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / rate_hz, 0, 0, 0, 0, 0))
+    send(
+        codec.mav.command_long_encode(
+            1,
+            1,
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            1e6 / rate_hz,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 15, 0, 0, 0, 0, 0))
-    send(codec.mav.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    send(
+        codec.mav.command_long_encode(
+            1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+    )
     t_start = None
     frames = 0
     t_sim = 0.0
@@ -56,19 +73,41 @@ async def trivial_lockstep(seconds: float = 90.0, rate_hz: float = 50.0) -> dict
     writer.close()
     await stop_sitl(proc)
     tag = f"sitl_lockstep_90s_{rate_hz:g}hz"
-    return {f"{tag}_wall_s": wall, f"{tag}_speedup_x": seconds / wall,
-            f"{tag}_frames": float(frames)}
+    return {
+        f"{tag}_wall_s": wall,
+        f"{tag}_speedup_x": seconds / wall,
+        f"{tag}_frames": float(frames),
+    }
 
 
 def demo_lockstep() -> dict[str, Any]:
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "vfmav.cli", "demo", str(MISSION), "--lockstep",
-                        "--json"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "vfmav.cli", "demo", str(MISSION), "--lockstep", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
     wall = time.perf_counter() - t0
     m = json.loads(r.stdout)
-    nlgl = subprocess.run([sys.executable, "-m", "vfmav.cli", "demo", str(MISSION), "--lockstep",
-                           "--json", "--law", "nlgl"], capture_output=True, text=True,
-                          timeout=600, cwd=ROOT)
+    nlgl = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfmav.cli",
+            "demo",
+            str(MISSION),
+            "--lockstep",
+            "--json",
+            "--law",
+            "nlgl",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
     n = json.loads(nlgl.stdout)
     return {
         "demo_eq20_lockstep_total_wall_s": wall,
@@ -83,10 +122,24 @@ def demo_lockstep() -> dict[str, Any]:
 async def service_cpu(seconds: float = 20.0) -> dict[str, float]:
     """`vfmav run` against a real-time SITL streaming 50 Hz: the service's CPU share."""
     proc, conn = await start_sitl(str(MISSION), ["sim.duration_s=600"], False, 1.0)
-    run = subprocess.Popen([sys.executable, "-m", "vfmav.cli", "run", str(MISSION),
-                            "--connect", conn, "--arm", "--set-mode",
-                            "--set", "sim.duration_s=600"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vfmav.cli",
+            "run",
+            str(MISSION),
+            "--connect",
+            conn,
+            "--arm",
+            "--set-mode",
+            "--set",
+            "sim.duration_s=600",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=ROOT,
+    )
     await asyncio.sleep(5.0)  # start-up (imports, handshake) is not the steady state
 
     def cpu_s(pid: int) -> float:

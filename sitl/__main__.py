@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from sitl.autopilot import Autopilot, config_from
+from sitl.faults import LinkFaults
 from sitl.server import Pacing, SitlServer
 from sitl.worldfile import load_world
 from vfmav.geo import Home
@@ -57,9 +58,15 @@ def create_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--lockstep-timeout",
         type=float,
-        default=1.0,
+        default=0.25,
         metavar="S",
         help="wall seconds to wait for a reply in lockstep",
+    )
+    p.add_argument(
+        "--link-faults",
+        metavar="SPEC",
+        default="",
+        help="loss=P,delay_ms=D,jitter_ms=J,duplicate=P,reorder=P,corrupt=P",
     )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated s")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
@@ -121,9 +128,14 @@ async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
             endpoints.append(endpoint(conn))
     except LinkError as exc:
         raise UserError(f"--endpoint {exc}") from None
-    server = SitlServer(
-        ap, endpoints, Pacing(args.speedup, args.lockstep, args.lockstep_timeout, args.duration)
-    )
+    try:
+        faults = LinkFaults.parse(args.link_faults)
+    except ValueError as exc:
+        raise UserError(f"--link-faults {exc}") from None
+    pacing = Pacing(args.speedup, args.lockstep, args.lockstep_timeout, args.duration)
+    server = SitlServer(ap, endpoints, pacing, faults, ap.cfg.seed)
+    if faults.any:
+        log.info("link faults: %s (seed %d)", faults.describe(), ap.cfg.seed)
     for ep in endpoints:
         try:
             await ep.open(server.on_data)
@@ -152,6 +164,10 @@ async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
             ap.collisions,
             server.lockstep_misses,
         )
+        if server.faults is not None:
+            log.info(
+                "faults to the clients: %s; from them: %s", server.down.counters, server.up.counters
+            )
     return 0
 
 

@@ -140,7 +140,6 @@ class Autopilot:
             )
         self.next_due = {k: 0 for k in self.interval_us}
         self.outbox: list[Outgoing] = []
-        self.awaiting_reply = False
         self.counters = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "foreign": 0}
         self.on_setpoint: Callable[[], None] | None = None
         self._boot()
@@ -296,7 +295,6 @@ class Autopilot:
         self.last_setpoint_us = self.t_us
         self.timed_out = False
         self.counters["setpoints"] += 1
-        self.awaiting_reply = False
         if self.on_setpoint is not None:
             self.on_setpoint()
 
@@ -404,8 +402,6 @@ class Autopilot:
                     self.next_due[name] = clock_us + interval
                 for msg in self._telemetry(name):
                     self.send(msg)
-                if name == "LOCAL_POSITION_NED" and self.guided_active:
-                    self.awaiting_reply = True
 
     def _command(self) -> tuple[float, float]:
         if not self.guided_active:
@@ -494,8 +490,11 @@ class Autopilot:
                 )
             ]
         if name == "SYS_STATUS":
-            present = (mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
-                       | mav.MAV_SYS_STATUS_GEOFENCE)  # no fence breached: healthy
+            present = (
+                mav.MAV_SYS_STATUS_SENSOR_GPS
+                | mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | mav.MAV_SYS_STATUS_GEOFENCE
+            )  # no fence breached: healthy
             return [
                 m.sys_status_encode(present, present, present, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
             ]

@@ -14,8 +14,10 @@ from __future__ import annotations
 import asyncio
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 from sitl.autopilot import Autopilot
+from sitl.faults import FaultyChannel, LinkFaults
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Endpoint, Peer
 
@@ -28,7 +30,8 @@ CATCH_UP_YIELD_STEPS = 50
 class Pacing:
     speedup: float = 1.0
     lockstep: bool = False
-    lockstep_timeout_s: float = 1.0
+    lockstep_timeout_s: float = 0.25
+    """Below the service's stale-pose limit: a lost pose frame costs the loop one frame."""
     duration_s: float | None = None
 
 
@@ -38,28 +41,64 @@ def _resolve(fut: asyncio.Future[None]) -> None:
 
 
 class SitlServer:
-    def __init__(self, autopilot: Autopilot, endpoints: list[Endpoint], pacing: Pacing) -> None:
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        endpoints: list[Endpoint],
+        pacing: Pacing,
+        faults: LinkFaults | None = None,
+        seed: int = 0,
+    ) -> None:
         self.ap = autopilot
         self.endpoints = endpoints
         self.pacing = pacing
         self.parsers: dict[Peer, mc.Codec] = {}
         self._reply: asyncio.Future[None] | None = None
+        self.awaiting_reply = False  # a pose frame went out in GUIDED: its answer is due
         self.ap.on_setpoint = self._replied
         self.lockstep_misses = 0
         self.stopped = asyncio.Event()
         self.dropped = 0
+        self.faults = faults if faults is not None and faults.any else None
+        self.down = FaultyChannel(
+            faults or LinkFaults(),
+            seed * 2 + 1,  # to the clients
+            lambda meta: (meta[0], False),
+        )  # a spoiled pose is no pose
+        self.link_offset_us = 0  # link clock = simulated time + the frozen time before it
+        self.up = FaultyChannel(faults or LinkFaults(), seed * 2 + 2)  # from the clients
+        self.framers: dict[Peer, mc.Codec] = {}
 
     # -- input ------------------------------------------------------------------------------
-    def _parser(self, peer: Peer) -> mc.Codec:
-        parser = self.parsers.get(peer)
+    def _parser(self, peer: Peer, table: dict[Peer, mc.Codec] | None = None) -> mc.Codec:
+        table = self.parsers if table is None else table
+        parser = table.get(peer)
         if parser is None:
-            if len(self.parsers) >= MAX_PARSERS:
-                self.parsers.pop(next(iter(self.parsers)))
+            if len(table) >= MAX_PARSERS:
+                table.pop(next(iter(table)))
             parser = mc.Codec(0, 0)
-            self.parsers[peer] = parser
+            table[peer] = parser
         return parser
 
     def on_data(self, data: bytes, peer: Peer) -> None:
+        if self.faults is None:
+            self._receive(data, peer)
+            return
+        # split the wire into frames, then let the faulty channel decide each one's fate
+        framer = self._parser(peer, self.framers)
+        before = framer.stats.bad_frames
+        for msg in framer.feed(data):
+            if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                self._replied()  # the companion answered; the wire may still lose it
+            self.up.push(bytes(msg.get_msgbuf()), peer, self.link_us)
+        self.dropped += framer.stats.bad_frames - before
+        self.up.release(self.link_us, self._receive_frame)
+        self.flush()
+
+    def _receive_frame(self, data: bytes, peer: Any) -> None:
+        self._receive(data, peer, flush=False)
+
+    def _receive(self, data: bytes, peer: Peer, flush: bool = True) -> None:
         parser = self._parser(peer)
         before = parser.stats.bad_frames
         for msg in parser.feed(data):
@@ -69,7 +108,8 @@ class SitlServer:
             except Exception:  # a message we cannot act on must never stop the vehicle sim
                 log.exception("message %s from %s not handled", msg.get_type(), peer)
         self.dropped += parser.stats.bad_frames - before
-        self.flush()
+        if flush:
+            self.flush()
 
     def _route(self, msg: mc.Message, source: Peer) -> None:
         target = getattr(msg, "target_system", 0)
@@ -81,39 +121,61 @@ class SitlServer:
                 if peer != source:
                     ep.send(raw, peer)
 
+    def _send(self, data: bytes, peer: Peer | None) -> None:
+        for ep in self.endpoints:
+            if peer is None:
+                ep.send(data)
+            elif ep.description == peer[0]:
+                ep.send(data, peer)
+
     def flush(self) -> None:
-        """Encode what the autopilot queued; one write per destination (fewer syscalls)."""
+        """Encode what the autopilot queued and send it (through the faults, if any)."""
         out = self.ap.outbox
+        self.ap.outbox = []
+        if self.faults is not None:
+            for msg, peer in out:
+                is_pose = msg.get_type() == "LOCAL_POSITION_NED"
+                self.down.push(self.ap.codec.encode(msg), (peer, is_pose), self.link_us)
+            self.down.release(self.link_us, self._deliver)
+            return
         if not out:
             return
-        self.ap.outbox = []
         everyone: list[bytes] = []
         direct: dict[Peer, list[bytes]] = {}
         for msg, peer in out:
             data = self.ap.codec.encode(msg)
             if peer is None:
                 everyone.append(data)
+                if msg.get_type() == "LOCAL_POSITION_NED" and self.ap.guided_active:
+                    self.awaiting_reply = True
             else:
                 direct.setdefault(peer, []).append(data)
-        if everyone:
-            blob = b"".join(everyone)
-            for ep in self.endpoints:
-                ep.send(blob)
+        if everyone:  # one write per destination: fewer syscalls
+            self._send(b"".join(everyone), None)
         for peer, chunks in direct.items():
-            for ep in self.endpoints:
-                if ep.description == peer[0]:
-                    ep.send(b"".join(chunks), peer)
+            self._send(b"".join(chunks), peer)
+
+    def _deliver(self, data: bytes, meta: Any) -> None:
+        peer, is_pose = meta
+        self._send(data, peer)
+        if is_pose and self.ap.guided_active:
+            self.awaiting_reply = True
 
     # -- the loop ---------------------------------------------------------------------------
+    @property
+    def link_us(self) -> int:
+        """The faulty link's clock: simulated time, which stands still at 0 before a lockstep
+        loop closes; then wall time since boot counts instead."""
+        return self.link_offset_us + self.ap.t_us
+
     def _replied(self) -> None:
+        self.awaiting_reply = False
         if self._reply is not None and not self._reply.done():
             self._reply.set_result(None)
 
     async def _await_reply(self, loop: asyncio.AbstractEventLoop, timeout_s: float) -> None:
         """Wait for the setpoint answering the last pose frame (a bare future and a timer:
         this runs once per frame, so it is kept cheap)."""
-        if not self.ap.awaiting_reply:
-            return
         fut: asyncio.Future[None] = loop.create_future()
         self._reply = fut
         timer = loop.call_later(timeout_s, _resolve, fut)
@@ -122,9 +184,10 @@ class SitlServer:
         finally:
             timer.cancel()
             self._reply = None
-        if self.ap.awaiting_reply:  # the timer fired
+        if self.awaiting_reply:  # the timer fired
             self.lockstep_misses += 1
-            self.ap.awaiting_reply = False
+            self.awaiting_reply = False
+
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
         p = self.pacing
@@ -140,7 +203,10 @@ class SitlServer:
                 break
             if frozen:
                 if not ap.guided_active:
-                    ap.idle(int((loop.time() - boot_wall) * 1e6))
+                    self.link_offset_us = int((loop.time() - boot_wall) * 1e6)
+                    ap.idle(self.link_offset_us)
+                    if self.faults is not None:
+                        self.up.release(self.link_us, self._receive_frame)
                     self.flush()
                     await asyncio.sleep(ap.dt_us / 1e6)
                     continue
@@ -152,10 +218,12 @@ class SitlServer:
             if now_lockstep != lockstepping:  # re-anchor real-time pacing
                 lockstepping = now_lockstep
                 wall0, t0 = loop.time(), ap.t_s
-            if lockstepping and ap.awaiting_reply:
+            if lockstepping and self.awaiting_reply:
                 await self._await_reply(loop, p.lockstep_timeout_s)
                 since_yield = 0
             ap.step()
+            if self.faults is not None:
+                self.up.release(self.link_us, self._receive_frame)
             self.flush()
             if lockstepping:
                 since_yield += 1

@@ -15,10 +15,17 @@ from vfmav import __version__
 
 log = logging.getLogger("vfmav")
 EXIT_USAGE = 2
+EXIT_FAILURE = 1
+EXIT_ABORTED = 3
+"""A mission aborted for safety (an autopilot restart with after_restart: abort, ...)."""
 
 
 class UserError(Exception):
     """A mistake in what the user asked for; printed as one line, exit 2."""
+
+
+class Failure(Exception):
+    """The run could not go on (the autopilot refused, no heartbeat); one line, exit 1."""
 
 
 def create_parser() -> argparse.ArgumentParser:
@@ -60,6 +67,13 @@ def create_parser() -> argparse.ArgumentParser:
     pace.add_argument("--speedup", type=float, default=None, help="SITL faster than real time")
     pace.add_argument("--lockstep", action="store_true", help="SITL waits for each reply")
     d.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
+    d.add_argument(
+        "--link-faults",
+        metavar="SPEC",
+        default="",
+        help="faults on the SITL's link: loss=P,delay_ms=D,jitter_ms=J,duplicate=P,"
+        "reorder=P,corrupt=P",
+    )
     return p
 
 
@@ -150,18 +164,27 @@ def _run_async(coro: Any) -> Any:
     import asyncio
     import signal
 
+    signals: list[str] = []
+
     async def main() -> Any:
         task = asyncio.current_task()
         assert task is not None
         loop = asyncio.get_running_loop()
+
+        def on_signal(sig: signal.Signals) -> None:
+            signals.append(sig.name)
+            task.cancel()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, task.cancel)
+            loop.add_signal_handler(sig, on_signal, sig)
         return await coro
 
     try:
         return asyncio.run(main())
     except asyncio.CancelledError:
-        log.info("stopped by signal")
+        if not signals:
+            raise
+        log.info("stopped by %s: vehicle stopped, logs flushed", signals[0])
         return None
 
 
@@ -188,8 +211,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     try:
         _run_async(svc.run())
-    except (ServiceError, LinkError) as exc:
+    except LinkError as exc:
         raise UserError(str(exc)) from None
+    except ServiceError as exc:
+        raise Failure(str(exc)) from None
     except OSError as exc:
         raise UserError(f"--connect {args.connect}: {exc.strerror or exc}") from None
     _service_out(out, svc, scenario.mission.guidance.law)
@@ -204,6 +229,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             },
             args.json,
         )
+    if "aborted" in svc.exit_reason:
+        print(f"vfmav: {svc.exit_reason}", file=sys.stderr)
+        return EXIT_ABORTED
     return 0
 
 
@@ -217,9 +245,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     speedup = args.speedup if args.speedup is not None else 1.0
     if speedup <= 0:
         raise UserError(f"--speedup {speedup}: must be > 0")
+    from sitl.faults import LinkFaults
+
+    try:
+        faults = LinkFaults.parse(args.link_faults)
+    except ValueError as exc:
+        raise UserError(f"--link-faults {exc}") from None
+    spec = faults.describe() if faults.any else ""
     try:
         result = _run_async(
-            run_demo(scenario, args.mission, overrides, args.lockstep, speedup, out)
+            run_demo(scenario, args.mission, overrides, args.lockstep, speedup, out, spec)
         )
     except (ServiceError, RuntimeError) as exc:
         raise UserError(str(exc)) from None
@@ -259,6 +294,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as exc:
         print(f"vfmav: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except Failure as exc:
+        print(f"vfmav: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except KeyboardInterrupt:
         return 130
 

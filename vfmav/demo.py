@@ -83,8 +83,10 @@ async def run_demo(
     lockstep: bool,
     speedup: float,
     out: FsPath | None,
+    link_faults: str = "",
 ) -> DemoResult:
-    proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup)
+    extra = ["--link-faults", link_faults] if link_faults else []
+    proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup, extra)
     service = GuidanceService(
         scenario,
         endpoint(conn),

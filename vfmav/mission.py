@@ -245,6 +245,11 @@ class ServiceSpec:
     telemetry_rate_hz: the rate asked for the pose messages. stale_pose_s: a pose older than
     this stops the vehicle. failsafe_mode: the mode asked for after a stop.
     obstacle_expiry_s: sensor readings older than this are forgotten.
+    after_failsafe: once the pose is healthy again after a stale-pose stop, ``resume``
+    (with ``--set-mode`` the service asks for the guided mode again; without it, it waits for
+    the pilot), ``wait`` (always wait for the pilot) or ``abort`` (end the run).
+    after_restart: an autopilot that restarted mid-mission: ``abort`` or ``resume``.
+    link_warn_loss: warn when more than this share of pose frames go missing (over 5 s).
     """
 
     anchor: Literal["origin", "start"] = "origin"
@@ -253,6 +258,9 @@ class ServiceSpec:
     failsafe_mode: Literal["HOLD", "MANUAL", "NONE"] = "HOLD"
     obstacle_expiry_s: float = num(0.5, 0.0, 10.0, lo_open=True)
     status_period_s: float = num(5.0, 0.1, 3600.0)
+    after_failsafe: Literal["resume", "wait", "abort"] = "resume"
+    after_restart: Literal["resume", "abort"] = "abort"
+    link_warn_loss: float = num(0.2, 0.0, 1.0)
 
 
 @dataclass(frozen=True)

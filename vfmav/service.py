@@ -15,6 +15,7 @@ mission clock; a stale pose stops the vehicle and asks for the failsafe mode.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import math
@@ -38,7 +39,8 @@ log = logging.getLogger(__name__)
 mav = mc.mav
 HEARTBEAT_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 1.0
-COMMAND_RETRIES = 3
+COMMAND_RETRIES = 6
+LINK_WINDOW_S = 5.0
 STOP_SETPOINTS = 3
 LINK_LOST_S = 5.0
 STREAMED = (
@@ -78,6 +80,13 @@ class Stats:
     steps: int = 0
     stale_stops: int = 0
     pauses: int = 0
+
+
+def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
 
 
 class _Commands:
@@ -142,9 +151,15 @@ class GuidanceService:
         self.frame: tuple[float, float, float, float, float, float] | None = None
         self.done = asyncio.Event()
         self.exit_reason = ""
-        self.pose_event = asyncio.Event()
-        self.stopped_for_stale = False
-        self.dropped_last = 0
+        self.pose_loss = 0.0
+        self.min_pose_interval = math.inf
+        self.failsafe_latch: str | None = None  # "latched" -> "released" -> None
+        self.failsafe_task: asyncio.Task[None] | None = None
+        self.reconfigure = False
+        self.need_engage = False
+        self.resume_at: float | None = None
+        self.pose_times: collections.deque[float] = collections.deque()
+        self.link_warned_wall = -math.inf
         self.world = scenario.world
         self._wall_clock = time.monotonic
 
@@ -196,8 +211,37 @@ class GuidanceService:
             self._on_restart()
         if pose is not None:
             self.last_pose_wall = self._wall_clock()
-            self.pose_event.set()
+            self._link_quality(pose.t_s)
             self._on_pose(pose, t_in)
+
+    def _link_quality(self, t_s: float) -> None:
+        """Share of pose frames missing over the last few seconds (autopilot time); a loud
+        warning past ``service.link_warn_loss``."""
+        times = self.pose_times
+        if times and 0.0 < t_s - times[-1] < self.min_pose_interval:
+            self.min_pose_interval = t_s - times[-1]  # the autopilot's real rate may be lower
+        times.append(t_s)
+        while times and times[0] < t_s - LINK_WINDOW_S:
+            times.popleft()
+        if len(times) < 10 or times[-1] - times[0] < 0.5 * LINK_WINDOW_S:
+            return
+        measured = self.min_pose_interval if math.isfinite(self.min_pose_interval) else 0.0
+        interval = max(1.0 / self.mission.service.telemetry_rate_hz, measured)
+        expected = (times[-1] - times[0]) / interval + 1.0
+        self.pose_loss = max(0.0, 1.0 - len(times) / expected)
+        now = self._wall_clock()
+        if (
+            self.pose_loss > self.mission.service.link_warn_loss
+            and now - self.link_warned_wall > 5.0
+        ):
+            self.link_warned_wall = now
+            log.warning(
+                "LINK QUALITY: %.0f%% of pose frames missing over the last %.0f s; "
+                "guidance goes on only while poses stay fresh (stale after %.2f s)",
+                100 * self.pose_loss,
+                LINK_WINDOW_S,
+                self.stale_s,
+            )
 
     # -- the loop ---------------------------------------------------------------------------
     @property
@@ -218,6 +262,18 @@ class GuidanceService:
         if self.phase not in ("ready", "active"):
             return
         active = self.guided and self.telemetry.armed
+        if self.failsafe_latch is not None:
+            # after a stale-pose stop: only a fresh entry into the guided mode resumes
+            if not active:
+                self.failsafe_latch = "released"
+            elif self.failsafe_latch == "released":
+                self.failsafe_latch = None
+                log.info(
+                    "the vehicle is in %s again with a fresh pose: guidance resumes",
+                    self._guided_name,
+                )
+            else:
+                return
         if not active:
             if self.phase == "active" and self.paused_since is None:
                 self.paused_since = pose.t_s
@@ -230,9 +286,6 @@ class GuidanceService:
                 # the pilot switches over before guidance takes it
                 self._setpoint(0.0, 0.0)
             return
-        if self.stopped_for_stale:
-            log.info("pose is back and the vehicle is in GUIDED again: guidance resumes")
-            self.stopped_for_stale = False
         if self.mission_t0 is None:
             self._start_mission(pose)
         if self.paused_since is not None:
@@ -276,6 +329,13 @@ class GuidanceService:
         self.stats.setpoints += 1
 
     def _start_mission(self, pose: Pose) -> None:
+        if self.resume_at is not None:  # after an autopilot restart: the clock goes on
+            self.mission_t0 = pose.t_s - self.resume_at
+            self.resume_at = None
+            log.info(
+                "mission %s resumes at t = %.1f s", self.mission.name, pose.t_s - self.mission_t0
+            )
+            return
         self.mission_t0 = pose.t_s
         svc = self.mission.service
         if svc.anchor == "start":
@@ -304,11 +364,38 @@ class GuidanceService:
         return VehicleState(x, y, math.atan2(math.sin(h), math.cos(h)), speed)
 
     def _on_restart(self) -> None:
-        log.error("autopilot restarted mid-mission: guidance stops")
-        self.exit_reason = "autopilot restarted"
+        started = self.mission_t0 is not None
+        if self.failsafe_task is not None:  # commands meant for the old autopilot
+            self.failsafe_task.cancel()
+            self.failsafe_task = None
+        self.failsafe_latch = None
+        self.reconfigure = True
         self.mission_t0 = None
-        self.phase = "ready"
+        self.last_step_t = None
         self.paused_since = None
+        self.pose_times.clear()
+        if self.guidance is not None:
+            self.guidance.reset()
+        if not started:
+            return
+        self.resume_at = self.mission_t
+        if self.mission.service.after_restart == "abort":
+            log.error(
+                "AUTOPILOT RESTARTED mid-mission (its clock went back): guidance stops; "
+                "after_restart is abort"
+            )
+            self.exit_reason = "autopilot restarted: mission aborted"
+            self.phase = "ready"
+            self.done.set()
+            return
+        log.error(
+            "AUTOPILOT RESTARTED mid-mission: no setpoints until it is in %s and armed "
+            "again; the mission resumes at t = %.1f s",
+            self._guided_name,
+            self.mission_t,
+        )
+        self.phase = "ready"
+        self.need_engage = True
 
     # -- tasks ------------------------------------------------------------------------------
     async def _heartbeats(self) -> None:
@@ -329,13 +416,19 @@ class GuidanceService:
         wall_stale = self.stale_s / self.opt.time_scale
         while True:
             await asyncio.sleep(period)
-            if self.phase != "active" or self.paused_since is not None or self.stopped_for_stale:
+            if self.phase != "active" or self.paused_since is not None:
+                continue
+            if self.failsafe_latch is not None:
                 continue
             if self.last_pose_wall is None:
                 continue
             age = self._wall_clock() - self.last_pose_wall
             if age > wall_stale:
-                self.stopped_for_stale = True
+                # no setpoint until the vehicle has left the guided mode and come back
+                # (with failsafe NONE there is no mode change to wait for)
+                none = self.mission.service.failsafe_mode == "NONE"
+                self.failsafe_latch = "released" if none else "latched"
+                self.paused_since = self.telemetry.pose.t_s if self.telemetry.pose else None
                 self.stats.stale_stops += 1
                 log.error(
                     "POSE STALE: no fresh pose for %.2f s (limit %.2f s): stop setpoint "
@@ -345,8 +438,16 @@ class GuidanceService:
                     self.mission.service.failsafe_mode,
                 )
                 self._stop_setpoints()
-                await self._failsafe()
-                self.paused_since = self.telemetry.pose.t_s if self.telemetry.pose else None
+                self.failsafe_task = asyncio.create_task(self._stale_failsafe())
+
+    async def _stale_failsafe(self) -> None:
+        await self._failsafe()
+        after = self.mission.service.after_failsafe
+        if after == "abort":
+            self.exit_reason = "stale pose: mission aborted (after_failsafe is abort)"
+            self.done.set()
+        elif after == "resume":
+            self.need_engage = True
 
     def _stop_setpoints(self) -> None:
         for _ in range(STOP_SETPOINTS):
@@ -386,7 +487,7 @@ class GuidanceService:
         link = "no pose yet"
         if self.last_pose_wall is not None:
             age = self._wall_clock() - self.last_pose_wall
-            link = f"pose age {age:.2f} s"
+            link = f"pose age {age:.2f} s, {100 * self.pose_loss:.0f}% poses missing"
         rows = self.log.rows
         err = (
             f"tracking {rows[-1][-3]:.2f} m, cross-track {abs(rows[-1][-2]):.2f} m" if rows else "-"
@@ -483,6 +584,37 @@ class GuidanceService:
                 log.warning("waiting for the pilot to %s", " and ".join(need))
             await asyncio.sleep(0.05)
 
+    @property
+    def _guided_name(self) -> str:
+        return self.profile.mode_name(self.profile.guided_mode) if self.profile else "GUIDED"
+
+    async def _recover(self) -> None:
+        """After a failsafe or a restart: once the pose has been fresh for a second, ask
+        for the guided mode (and arming) again, if the user let us (``--set-mode``)."""
+        while not self.done.is_set():
+            await asyncio.sleep(0.1)
+            if not self.need_engage or not (self.opt.set_mode or self.opt.arm):
+                continue
+            if self.failsafe_latch == "latched":  # the failsafe mode has not shown yet
+                continue
+            fresh = self.last_pose_wall is not None and (
+                self._wall_clock() - self.last_pose_wall < 0.2 * self.stale_s / self.opt.time_scale
+            )
+            if len(self.pose_times) < 2 or not fresh:
+                continue
+            if self.pose_times[-1] - self.pose_times[0] < 1.0:
+                continue
+            self.need_engage = False
+            log.warning("the pose is healthy again: asking for %s to resume", self._guided_name)
+            try:
+                if self.reconfigure:  # a restarted autopilot forgot the stream rates
+                    self.reconfigure = False
+                    await self._configure()
+                await self._engage()
+            except (CommandError, ServiceError) as exc:
+                log.error("could not resume: %s", exc)
+                self.need_engage = True
+
     async def _main(self) -> None:
         t_wait = self._wall_clock()
         while self.telemetry.system is None:
@@ -494,7 +626,11 @@ class GuidanceService:
         self.guidance = Guidance(self.scenario)
         self.world = self.scenario.world
         await self._engage()
-        await self.done.wait()
+        recover = asyncio.create_task(self._recover())
+        try:
+            await self.done.wait()
+        finally:
+            recover.cancel()
         log.info("%s: stopping the vehicle", self.exit_reason)
 
     async def run(self) -> str:
@@ -514,6 +650,11 @@ class GuidanceService:
                 finally:
                     for t in tasks:
                         t.cancel()
+        except BaseExceptionGroup as group:  # surface the one error a user can act on
+            for exc in _leaves(group):
+                if isinstance(exc, ServiceError | CommandError):
+                    raise ServiceError(str(exc)) from None
+            raise
         finally:
             await self._shutdown()
         return self.exit_reason

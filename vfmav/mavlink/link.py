@@ -149,8 +149,12 @@ class UdpEndpoint(Endpoint):
 class _Stream(asyncio.Protocol):
     """One TCP connection: bytes go straight from ``data_received`` to ``on_data``."""
 
-    def __init__(self, peer_of: Callable[[_Stream], Peer], on_data: OnData,
-                 on_lost: Callable[[_Stream], None]) -> None:
+    def __init__(
+        self,
+        peer_of: Callable[[_Stream], Peer],
+        on_data: OnData,
+        on_lost: Callable[[_Stream], None],
+    ) -> None:
         self.peer_of, self.on_data, self.on_lost = peer_of, on_data, on_lost
         self.transport: asyncio.Transport | None = None
         self.peer: Peer = ("", 0)
@@ -193,8 +197,11 @@ class TcpServerEndpoint(Endpoint):
             self._next += 1
             self.clients[self._next] = stream
             assert stream.transport is not None
-            log.info("%s: client %s connected", self.description,
-                     stream.transport.get_extra_info("peername"))
+            log.info(
+                "%s: client %s connected",
+                self.description,
+                stream.transport.get_extra_info("peername"),
+            )
             return (self.description, self._next)
 
         def lost(stream: _Stream) -> None:
@@ -202,8 +209,9 @@ class TcpServerEndpoint(Endpoint):
             log.info("%s: client %s left", self.description, stream.peer[1])
 
         loop = asyncio.get_running_loop()
-        self.server = await loop.create_server(lambda: _Stream(peer_of, on_data, lost),
-                                               self.addr.host, self.addr.port)
+        self.server = await loop.create_server(
+            lambda: _Stream(peer_of, on_data, lost), self.addr.host, self.addr.port
+        )
         host, port = self.server.sockets[0].getsockname()[:2]
         self.description = f"tcpin:{host}:{port}"
 
@@ -242,7 +250,9 @@ class TcpClientEndpoint(Endpoint):
         loop = asyncio.get_running_loop()
         _, proto = await loop.create_connection(
             lambda: _Stream(lambda _s: (self.description, 0), on_data, lambda _s: None),
-            self.addr.host, self.addr.port)
+            self.addr.host,
+            self.addr.port,
+        )
         return proto
 
     async def open(self, on_data: OnData) -> None:
@@ -253,7 +263,7 @@ class TcpClientEndpoint(Endpoint):
         delay = 0.1
         while True:
             if self.stream is not None:
-                await self.stream.closed
+                await asyncio.shield(self.stream.closed)  # cancelling us must not cancel it
                 self.stream = None
                 log.warning("%s: connection lost; reconnecting", self.description)
             await asyncio.sleep(delay)
@@ -279,8 +289,9 @@ class TcpClientEndpoint(Endpoint):
                 await self.task
         if self.stream is not None:
             self.stream.close()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(self.stream.closed, 1.0)
+            if not self.stream.closed.done():
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(asyncio.shield(self.stream.closed), 1.0)
 
 
 class SerialEndpoint(Endpoint):

@@ -179,6 +179,8 @@ class Telemetry:
                 )
                 self._attitude = None
                 self._points.clear()
+                self.custom_mode = None  # unknown until its next heartbeat
+                self.armed = False
             elif t == self._last_pos_t:
                 self.counters.duplicates += 1  # the same instant again: not fresh
                 return None

@@ -1,0 +1,137 @@
+"""Faulty links and an autopilot restart: the service keeps working or says so and fails safe.
+
+The rows are those of the README's faults table (benchmarks/faults_table.py prints it)."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from sitl_harness import ROOT, connect, recv, sitl
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import faults_table
+
+pytestmark = pytest.mark.e2e
+
+
+@pytest.mark.parametrize("faults", faults_table.FAULTS)
+@pytest.mark.parametrize("mission", faults_table.MISSIONS)
+def test_mission_under_link_faults(mission: str, faults: str) -> None:
+    row = faults_table.fly(mission, faults)
+    assert row.returncode == 0
+    m = row.metrics
+    assert m["collisions"] == 0
+    if mission == "paper_path_following":
+        # tracking holds under 3 m, or the service stopped the vehicle and said so
+        assert m["max_cross_track_m"] < 3.0 or row.failsafe
+    else:
+        assert m["min_obstacle_clearance_m"] > 0.0
+    if "loss=0.3" in faults:
+        assert row.link_warning  # a fault past what the law absorbs is said out loud
+
+
+def test_fault_spec_errors_are_one_line() -> None:
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfmav.cli",
+            "demo",
+            str(ROOT / "configs" / "paper_line.yaml"),
+            "--link-faults",
+            "loss=2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "probability" in r.stderr
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+RESTART_MISSION = """
+name: restart_circle
+reference:
+  mode: path
+  shape: circle
+  circle: {centre_m: [0, 40], radius_m: 40, clockwise: true, start_angle_rad: pi}
+  speed_m_s: 4
+vehicle:
+  start: {x_m: 0, y_m: 0, heading_rad: 0}
+guidance: {k: 0.4, c: 2*sqrt(0.4)}
+sim: {rate_hz: 20, duration_s: 600}
+service: {telemetry_rate_hz: 20, status_period_s: 1, after_restart: AFTER}
+"""
+
+
+@pytest.mark.parametrize("after", ["abort", "resume"])
+def test_autopilot_restart_mid_mission(tmp_path: Path, after: str) -> None:
+    port = free_port()
+    mission = tmp_path / "m.yaml"
+    mission.write_text(RESTART_MISSION.replace("AFTER", after))
+    endpoint = (f"tcpin:127.0.0.1:{port}",)
+    with sitl("--speedup", "4", endpoints=endpoint) as first:
+        svc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "vfmav.cli",
+                "run",
+                str(mission),
+                "--connect",
+                first.tcp(),
+                "--arm",
+                "--set-mode",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        try:
+            gcs = connect(first.tcp(), source_system=250)
+            end = time.monotonic() + 30
+            while time.monotonic() < end:  # fly until the autopilot clock is past 20 s
+                p = recv(gcs, "LOCAL_POSITION_NED")
+                if p is not None and p.time_boot_ms > 20_000:
+                    break
+            gcs.close()
+            first.proc.send_signal(signal.SIGKILL)
+            first.proc.wait()
+            with sitl("--speedup", "4", endpoints=endpoint) as second:
+                gcs = connect(second.tcp(), source_system=250)
+                if after == "abort":
+                    _, err = svc.communicate(timeout=60)
+                    assert svc.returncode == 3, err[-2000:]
+                    assert "AUTOPILOT RESTARTED" in err and "aborted" in err
+                    # it stopped commanding: the new vehicle never moved
+                    p = recv(gcs, "LOCAL_POSITION_NED")
+                    assert p is not None and (p.vx, p.vy) == (0.0, 0.0)
+                else:
+                    end = time.monotonic() + 40
+                    moving = False
+                    while time.monotonic() < end and not moving:
+                        p = recv(gcs, "LOCAL_POSITION_NED")
+                        moving = p is not None and abs(p.vx) + abs(p.vy) > 2.0
+                    assert moving, "guidance did not resume on the restarted autopilot"
+                    svc.send_signal(signal.SIGTERM)
+                    _, err = svc.communicate(timeout=30)
+                    assert svc.returncode == 0
+                    assert "AUTOPILOT RESTARTED" in err and "resumes" in err
+                gcs.close()
+        finally:
+            if svc.poll() is None:
+                svc.kill()
+                svc.wait()
