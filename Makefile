@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench soak clean
+.PHONY: venv test lint demo bench soak faults clean
 
 venv: $(STAMP)
 
@@ -26,6 +26,12 @@ demo: venv
 
 bench: venv
 	$(BIN)/python benchmarks/bench.py
+
+soak: venv
+	$(BIN)/python benchmarks/soak.py
+
+faults: venv
+	$(BIN)/python benchmarks/faults_table.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -25,6 +25,13 @@ MISSION = ROOT / "configs" / "paper_path_following.yaml"
 async def trivial_lockstep(seconds: float = 90.0, rate_hz: float = 50.0) -> dict[str, float]:
     """A trivial controller (constant setpoint) answering each pose frame, lockstep."""
     proc, conn = await start_sitl(str(MISSION), [], True, 1.0)
+    try:
+        return await _trivial(conn, seconds, rate_hz)
+    finally:
+        await stop_sitl(proc)
+
+
+async def _trivial(conn: str, seconds: float, rate_hz: float) -> dict[str, float]:
     host, port = conn.split(":")[1:]
     reader, writer = await asyncio.open_connection(host, int(port))
     codec = mc.Codec(255, 190)
@@ -71,7 +78,6 @@ async def trivial_lockstep(seconds: float = 90.0, rate_hz: float = 50.0) -> dict
             send(mc.setpoint_body_velocity(codec, m.time_boot_ms, 1, 1, 5.0, 0.1))
     wall = time.perf_counter() - (t_start or time.perf_counter())
     writer.close()
-    await stop_sitl(proc)
     tag = f"sitl_lockstep_90s_{rate_hz:g}hz"
     return {
         f"{tag}_wall_s": wall,

@@ -60,11 +60,10 @@ class SitlServer:
         self.stopped = asyncio.Event()
         self.dropped = 0
         self.faults = faults if faults is not None and faults.any else None
-        self.down = FaultyChannel(
-            faults or LinkFaults(),
-            seed * 2 + 1,  # to the clients
-            lambda meta: (meta[0], False),
-        )  # a spoiled pose is no pose
+        self.down = FaultyChannel(  # to the clients; a spoiled pose is no pose
+            faults or LinkFaults(), seed * 2 + 1, lambda meta: (meta[0], None)
+        )
+        self._last_pose_us = -1  # the newest pose frame that asked for an answer
         self.link_offset_us = 0  # link clock = simulated time + the frozen time before it
         self.up = FaultyChannel(faults or LinkFaults(), seed * 2 + 2)  # from the clients
         self.framers: dict[Peer, mc.Codec] = {}
@@ -134,8 +133,8 @@ class SitlServer:
         self.ap.outbox = []
         if self.faults is not None:
             for msg, peer in out:
-                is_pose = msg.get_type() == "LOCAL_POSITION_NED"
-                self.down.push(self.ap.codec.encode(msg), (peer, is_pose), self.link_us)
+                pose_us = self.ap.t_us if msg.get_type() == "LOCAL_POSITION_NED" else None
+                self.down.push(self.ap.codec.encode(msg), (peer, pose_us), self.link_us)
             self.down.release(self.link_us, self._deliver)
             return
         if not out:
@@ -156,9 +155,12 @@ class SitlServer:
             self._send(b"".join(chunks), peer)
 
     def _deliver(self, data: bytes, meta: Any) -> None:
-        peer, is_pose = meta
+        peer, pose_us = meta
         self._send(data, peer)
-        if is_pose and self.ap.guided_active:
+        # a duplicated or late (reordered) pose is rightly ignored by the companion: only a
+        # newer pose frame asks for an answer
+        if pose_us is not None and pose_us > self._last_pose_us and self.ap.guided_active:
+            self._last_pose_us = pose_us
             self.awaiting_reply = True
 
     # -- the loop ---------------------------------------------------------------------------

@@ -216,14 +216,6 @@ class Path:
         return len(self.x)
 
     # -- closest point ---------------------------------------------------------------------
-    def _segment_distance2(self, j: int, px: float, py: float) -> tuple[float, float]:
-        ax, ay = self._xl[j], self._yl[j]
-        dx, dy = self._dx[j], self._dy[j]
-        u = ((px - ax) * dx + (py - ay) * dy) * self._inv[j]
-        u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-        ex, ey = ax + u * dx - px, ay + u * dy - py
-        return ex * ex + ey * ey, u
-
     def match(self, j: int, u: float, px: float, py: float) -> ClosestPoint:
         """The match on segment ``j`` at fraction ``u`` for the point (px, py)."""
         b = 1.0 - u
@@ -307,27 +299,36 @@ class PathCursor:
             m = path.closest_brute(px, py)
             self.last = m.index
             return m
-        dist2 = path._segment_distance2
+        xl, yl, dxl, dyl, inv = path._xl, path._yl, path._dx, path._dy, path._inv
+        closed = path.closed
         w = self.window
         centre = self.last
         best_j, best_u, best_d, best_at = centre, 0.0, math.inf, centre
         lo, hi = centre - w, centre + w
+        searched = 0
         while True:
             for j in range(lo, hi + 1):
-                jj = j % n if path.closed else j
+                jj = j % n if closed else j
                 if not 0 <= jj < n:
                     continue
-                d, u = dist2(jj, px, py)
+                dx, dy = dxl[jj], dyl[jj]
+                ex, ey = px - xl[jj], py - yl[jj]
+                u = (ex * dx + ey * dy) * inv[jj]  # projection onto the segment, clamped
+                u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+                ex -= u * dx
+                ey -= u * dy
+                d = ex * ex + ey * ey
                 if d < best_d:
                     best_j, best_u, best_d, best_at = jj, u, d, j
+            searched += hi - lo + 1
             # slide while the best match sits on the window's edge (and the path goes on)
-            if best_at == hi and (path.closed or hi < n - 1):
+            if searched > n:
+                break
+            if best_at == hi and (closed or hi < n - 1):
                 lo, hi = hi + 1, hi + w
-            elif best_at == lo and (path.closed or lo > 0):
+            elif best_at == lo and (closed or lo > 0):
                 lo, hi = lo - w, lo - 1
             else:
-                break
-            if hi - lo > 2 * n:
                 break
         self.last = best_j
         return path.match(best_j, best_u, px, py)

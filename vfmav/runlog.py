@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import csv
 import math
+from collections import deque
 from pathlib import Path as FsPath
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -48,15 +49,37 @@ _SIDES = {"none": 0, "left": -1, "right": 1}
 
 
 class RunLog:
-    """Rows in :data:`COLUMNS` order; numbers only (obstacle_side: -1 left, 0, +1 right)."""
+    """Rows in :data:`COLUMNS` order; numbers only (obstacle_side: -1 left, 0, +1 right).
 
-    def __init__(self) -> None:
-        self.rows: list[tuple[float, ...]] = []
+    ``keep`` bounds the rows held in memory (the newest are kept; None = all), so a run of
+    hours keeps flat memory; ``stream_to`` writes every row to a CSV file as it comes.
+    """
+
+    def __init__(self, keep: int | None = None, stream_to: FsPath | None = None) -> None:
+        self.rows: deque[tuple[float, ...]] = deque(maxlen=keep)
+        self.total = 0
+        self._csv: Any = None
+        self._fh: IO[str] | None = None
+        self.streamed_to = stream_to
+        if stream_to is not None:
+            self._fh = stream_to.open("w", newline="", encoding="utf-8")
+            self._csv = csv.writer(self._fh)
+            self._csv.writerow(COLUMNS)
+
+    @property
+    def complete(self) -> bool:
+        """Every row of the run is still in memory."""
+        return self.total == len(self.rows)
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
 
     def append(self, t_s: float, state: VehicleState, step: Step, clearance_m: float) -> None:
         c, r = step.command, step.reference
         ob = c.obstacle
-        self.rows.append(
+        self._add(
             (
                 t_s,
                 state.x_m,
@@ -87,6 +110,12 @@ class RunLog:
             )
         )
 
+    def _add(self, row: tuple[float, ...]) -> None:
+        self.rows.append(row)
+        self.total += 1
+        if self._csv is not None:
+            self._csv.writerow(_cells(row))
+
     def array(self) -> np.ndarray[Any, np.dtype[np.float64]]:
         return np.array(self.rows, dtype=float).reshape(-1, len(COLUMNS))
 
@@ -108,8 +137,16 @@ class RunLog:
         )
 
     def write_csv(self, path: FsPath) -> None:
+        """Write the rows held (a streamed log is only closed: its file is complete)."""
+        if self.streamed_to is not None and path == self.streamed_to:
+            self.close()
+            return
         with path.open("w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(COLUMNS)
             for row in self.rows:
-                w.writerow(["" if math.isinf(v) else f"{v:.6g}" for v in row])
+                w.writerow(_cells(row))
+
+
+def _cells(row: tuple[float, ...]) -> list[str]:
+    return ["" if math.isinf(v) else f"{v:.6g}" for v in row]

@@ -83,6 +83,7 @@ class Telemetry:
         self.counters = TelemetryCounters()
         self.restarted = False
         self.statustexts: list[str] = []
+        self.loop_delay_s: float | None = None
 
     # -- identity ---------------------------------------------------------------------------
     def _from_autopilot(self, msg: Any) -> bool:
@@ -155,6 +156,12 @@ class Telemetry:
                 return None
             t = self.pose.t_s if self.pose is not None else 0.0  # time_usec may be any clock
             self._points[("od", 0)] = (t, pts)
+        elif kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 > 0:
+            # our request carried the autopilot time of our newest pose (ns); the answer its
+            # clock when it arrived: the age of the loop, in the autopilot's own time
+            delay = (int(msg.tc1) - int(msg.ts1)) / 1e9
+            if 0.0 <= delay < 60.0:
+                self.loop_delay_s = delay
         elif kind == "STATUSTEXT":
             text = str(msg.text)
             self.statustexts.append(text)
