@@ -134,3 +134,21 @@ def haversine_ne(lat0: float, lon0: float, lat: float, lon: float) -> tuple[floa
         math.cos(p0) * math.sin(p1) - math.sin(p0) * math.cos(p1) * math.cos(dl),
     )
     return d * math.cos(brg), d * math.sin(brg)
+
+
+def circle_mission(name: str, service: str = "") -> str:
+    """A rover circling at 4 m/s for ten minutes: a mission for the live-service tests."""
+    return f"""
+name: {name}
+reference:
+  mode: path
+  shape: circle
+  circle: {{centre_m: [0, 40], radius_m: 40, clockwise: true, start_angle_rad: pi}}
+  speed_m_s: 4
+vehicle:
+  start: {{x_m: 0, y_m: 0, heading_rad: 0}}
+  limits: {{speed_max_m_s: 6, yaw_rate_max_rad_s: 1.0, accel_max_m_s2: 3}}
+guidance: {{k: 0.4, c: 2*sqrt(0.4)}}
+sim: {{rate_hz: 20, duration_s: 600}}
+service: {{telemetry_rate_hz: 20, status_period_s: 1{", " + service if service else ""}}}
+"""

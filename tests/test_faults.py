@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_harness import ROOT, connect, recv, sitl
+from sitl_harness import ROOT, circle_mission, connect, recv, sitl
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import faults_table
@@ -61,26 +61,11 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-RESTART_MISSION = """
-name: restart_circle
-reference:
-  mode: path
-  shape: circle
-  circle: {centre_m: [0, 40], radius_m: 40, clockwise: true, start_angle_rad: pi}
-  speed_m_s: 4
-vehicle:
-  start: {x_m: 0, y_m: 0, heading_rad: 0}
-guidance: {k: 0.4, c: 2*sqrt(0.4)}
-sim: {rate_hz: 20, duration_s: 600}
-service: {telemetry_rate_hz: 20, status_period_s: 1, after_restart: AFTER}
-"""
-
-
 @pytest.mark.parametrize("after", ["abort", "resume"])
 def test_autopilot_restart_mid_mission(tmp_path: Path, after: str) -> None:
     port = free_port()
     mission = tmp_path / "m.yaml"
-    mission.write_text(RESTART_MISSION.replace("AFTER", after))
+    mission.write_text(circle_mission("restart_circle", f"after_restart: {after}"))
     endpoint = (f"tcpin:127.0.0.1:{port}",)
     with sitl("--speedup", "4", endpoints=endpoint) as first:
         svc = subprocess.Popen(

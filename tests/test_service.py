@@ -17,7 +17,18 @@ from typing import Any
 import pytest
 from conftest import config, metrics
 from pymavlink import mavutil
-from sitl_harness import GUIDED, HOLD, ROOT, arm, connect, mav, recv, set_mode, sitl
+from sitl_harness import (
+    GUIDED,
+    HOLD,
+    ROOT,
+    arm,
+    circle_mission,
+    connect,
+    mav,
+    recv,
+    set_mode,
+    sitl,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -69,20 +80,7 @@ def test_demo_obstacle_seen_only_through_distance_sensor_messages() -> None:
 
 
 # -- service against a SITL started on its own --------------------------------------------
-MISSION = """
-name: e2e_circle
-reference:
-  mode: path
-  shape: circle
-  circle: {centre_m: [0, 40], radius_m: 40, clockwise: true, start_angle_rad: pi}
-  speed_m_s: 4
-vehicle:
-  start: {x_m: 0, y_m: 0, heading_rad: 0}
-  limits: {speed_max_m_s: 6, yaw_rate_max_rad_s: 1.0, accel_max_m_s2: 3}
-guidance: {k: 0.4, c: 2*sqrt(0.4)}
-sim: {rate_hz: 20, duration_s: 600}
-service: {telemetry_rate_hz: 20, stale_pose_s: 0.5, status_period_s: 1}
-"""
+MISSION = circle_mission("e2e_circle", "stale_pose_s: 0.5")
 
 
 @contextmanager
