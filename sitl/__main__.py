@@ -23,6 +23,7 @@ from sitl.worldfile import load_world
 from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Endpoint, LinkError, endpoint
+from vfmav.mavlink.signing import KeyFileError
 
 log = logging.getLogger("sitl")
 DEFAULT_ENDPOINTS = ("tcpin:127.0.0.1:5760", "udpout:127.0.0.1:14550")
@@ -71,6 +72,12 @@ def create_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated s")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
     p.add_argument("--seed", type=int, help="noise seed (default: the mission's)")
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing: 32 raw bytes or a passphrase (hashed as MAVProxy does); "
+        "sign everything, accept only correctly signed messages",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -117,7 +124,13 @@ def load(args: argparse.Namespace) -> Autopilot:
     cfg = config_from(m, home, yaw, args.sysid)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
-    return Autopilot(cfg, mc.Codec(args.sysid, mc.MAV_COMP_ID_AUTOPILOT1))
+    signing = None
+    if args.signing_key is not None:
+        try:
+            signing = mc.Signing.from_key_file(args.signing_key)
+        except KeyFileError as exc:
+            raise UserError(f"--signing-key {exc}") from None
+    return Autopilot(cfg, mc.Codec(args.sysid, mc.MAV_COMP_ID_AUTOPILOT1, signing))
 
 
 async def serve(args: argparse.Namespace, ap: Autopilot) -> int:

@@ -31,6 +31,8 @@ mav = mc.mav
 
 MODE_MANUAL, MODE_HOLD, MODE_GUIDED = 0, 4, 15
 MODES = {MODE_MANUAL: "MANUAL", MODE_HOLD: "HOLD", MODE_GUIDED: "GUIDED"}
+CONTROL_WARN_S = 5.0
+"""At most one "ignoring setpoints" STATUSTEXT per source in this much simulated time."""
 ACCEPTED_FRAMES = (mc.MAV_FRAME_LOCAL_NED, 7, mc.MAV_FRAME_BODY_NED, 9)
 """Frames Rover reads speed + yaw rate in: LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
 BODY_OFFSET_NED. Others are dropped silently, as Rover does."""
@@ -140,7 +142,18 @@ class Autopilot:
             )
         self.next_due = {k: 0 for k in self.interval_us}
         self.outbox: list[Outgoing] = []
-        self.counters = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "foreign": 0}
+        self.counters = {
+            "setpoints": 0,
+            "setpoints_ignored": 0,  # not armed in GUIDED, or a setpoint Rover cannot follow
+            "setpoints_not_in_control": 0,  # from a source other than the controlling one
+            "commands": 0,
+            "foreign": 0,
+        }
+        self.controller: tuple[int, int] | None = None
+        """(system, component) whose setpoints steer the vehicle: the first to send an
+        accepted one after it was armed in GUIDED; released when it leaves GUIDED or is
+        disarmed. Every other source's setpoints are ignored (with a STATUSTEXT)."""
+        self._control_warned: dict[tuple[int, int], int] = {}
         self.on_setpoint: Callable[[], None] | None = None
         self._boot()
 
@@ -205,6 +218,8 @@ class Autopilot:
                 if want:
                     self.timed_out = False
                     self.last_setpoint_us = None
+                else:
+                    self._release_control()
             self._ack(msg, peer, ok)
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
             self._ack(msg, peer, ok if self.set_mode(int(msg.param2)) else denied)
@@ -271,6 +286,10 @@ class Autopilot:
         if not self.guided_active:
             self.counters["setpoints_ignored"] += 1
             return
+        source = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        if self.controller is not None and source != self.controller:
+            self._not_in_control(source)
+            return
         if int(msg.coordinate_frame) not in ACCEPTED_FRAMES:
             self.counters["setpoints_ignored"] += 1
             return
@@ -291,6 +310,9 @@ class Autopilot:
             return
         speed = math.copysign(math.hypot(vx, vy), vx if vx != 0.0 else 1.0)
         rate = 0.0 if mask & mc.TYPE_MASK_YAW_RATE_IGNORE else float(msg.yaw_rate)
+        if self.controller is None:
+            self.controller = source
+            log.info("GUIDED: %d/%d has control", *source)
         self.target = (speed, rate)
         self.last_setpoint_us = self.t_us
         self.timed_out = False
@@ -298,11 +320,34 @@ class Autopilot:
         if self.on_setpoint is not None:
             self.on_setpoint()
 
+    def _not_in_control(self, source: tuple[int, int]) -> None:
+        self.counters["setpoints_not_in_control"] += 1
+        last = self._control_warned.get(source)
+        if last is not None and self.t_us - last < CONTROL_WARN_S * 1e6:
+            return
+        if len(self._control_warned) >= 256:  # a flood of made-up sources: bounded
+            self._control_warned.clear()
+        self._control_warned[source] = self.t_us
+        assert self.controller is not None
+        src = f"{source[0]}/{source[1]}"
+        ctl = f"{self.controller[0]}/{self.controller[1]}"
+        text = f"ignoring setpoints from {src}: {ctl} has control"
+        if len(text) > 50:  # STATUSTEXT holds 50 characters
+            text = f"ignoring setpoints from {src}: {ctl} controls"
+        self.statustext(mav.MAV_SEVERITY_WARNING, text)
+
+    def _release_control(self) -> None:
+        if self.controller is not None:
+            log.info("GUIDED: %d/%d no longer has control", *self.controller)
+        self.controller = None
+        self._control_warned.clear()
+
     # -- state changes ----------------------------------------------------------------------
     def set_mode(self, custom_mode: int) -> bool:
         if custom_mode not in MODES:
             return False
         if custom_mode != self.mode:
+            self._release_control()
             self.mode = custom_mode
             self.statustext(mav.MAV_SEVERITY_INFO, f"Mode {MODES[custom_mode]}")
             self.target = (0.0, 0.0)

@@ -75,7 +75,10 @@ class SitlServer:
         if parser is None:
             if len(table) >= MAX_PARSERS:
                 table.pop(next(iter(table)))
-            parser = mc.Codec(0, 0)
+            # parsers check signatures (sharing the autopilot's signing state); the framers
+            # that only split the wire for the fault model leave that to the parsers
+            signing = self.ap.codec.signing if table is self.parsers else None
+            parser = mc.Codec(0, 0, signing)
             table[peer] = parser
         return parser
 

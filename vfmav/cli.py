@@ -9,9 +9,12 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vfmav import __version__
+
+if TYPE_CHECKING:
+    from vfmav.mavlink.codec import Signing
 
 log = logging.getLogger("vfmav")
 EXIT_USAGE = 2
@@ -60,6 +63,7 @@ def create_parser() -> argparse.ArgumentParser:
         help="the autopilot's system id (default: the first autopilot heard)",
     )
     r.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
+    _signing_arg(r)
 
     d = sub.add_parser("demo", help="fly a mission against the built-in SITL on loopback")
     _mission_args(d)
@@ -74,7 +78,30 @@ def create_parser() -> argparse.ArgumentParser:
         help="faults on the SITL's link: loss=P,delay_ms=D,jitter_ms=J,duplicate=P,"
         "reorder=P,corrupt=P",
     )
+    _signing_arg(d, " (the SITL uses the same key)")
     return p
+
+
+def _signing_arg(p: argparse.ArgumentParser, also: str = "") -> None:
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing: FILE holds 32 raw bytes or a passphrase (hashed as MAVProxy's "
+        "`signing setup` does); sign everything, accept only correctly signed messages" + also,
+    )
+
+
+def load_signing(path: str | None) -> Signing | None:
+    """The signing configuration of ``--signing-key`` (None without it)."""
+    if path is None:
+        return None
+    from vfmav.mavlink.codec import Signing
+    from vfmav.mavlink.signing import KeyFileError
+
+    try:
+        return Signing.from_key_file(path)
+    except KeyFileError as exc:
+        raise UserError(f"--signing-key {exc}") from None
 
 
 def _mission_args(p: argparse.ArgumentParser) -> None:
@@ -198,6 +225,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         ep = endpoint(args.connect)
     except LinkError as exc:
         raise UserError(f"--connect {exc}") from None
+    signing = load_signing(args.signing_key)
     svc = GuidanceService(
         scenario,
         ep,
@@ -207,6 +235,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             set_mode=args.set_mode,
             target_system=args.target_system,
             out=out,
+            signing=signing,
         ),
     )
     try:
@@ -252,9 +281,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"--link-faults {exc}") from None
     spec = faults.describe() if faults.any else ""
+    signing = load_signing(args.signing_key)
     try:
         result = _run_async(
-            run_demo(scenario, args.mission, overrides, args.lockstep, speedup, out, spec)
+            run_demo(
+                scenario,
+                args.mission,
+                overrides,
+                args.lockstep,
+                speedup,
+                out,
+                spec,
+                (args.signing_key, signing) if signing is not None else None,
+            )
         )
     except (ServiceError, RuntimeError) as exc:
         raise UserError(str(exc)) from None

@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -14,6 +15,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from vfmav.guidance import Scenario
+from vfmav.mavlink.codec import Signing
 from vfmav.mavlink.link import endpoint
 from vfmav.service import GuidanceService, Options
 
@@ -84,8 +86,12 @@ async def run_demo(
     speedup: float,
     out: FsPath | None,
     link_faults: str = "",
+    signing: tuple[str, Signing] | None = None,
 ) -> DemoResult:
+    """``signing``: (key file, its configuration): the SITL reads the same file."""
     extra = ["--link-faults", link_faults] if link_faults else []
+    if signing is not None:
+        extra += ["--signing-key", os.path.abspath(signing[0])]
     proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup, extra)
     service = GuidanceService(
         scenario,
@@ -97,6 +103,7 @@ async def run_demo(
             out=out,
             disarm_at_end=True,
             time_scale=1.0 if lockstep else speedup,
+            signing=signing[1] if signing is not None else None,
         ),
     )
     try:

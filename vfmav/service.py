@@ -71,6 +71,7 @@ class Options:
     time_scale: float = 1.0  # simulated seconds per wall second (for wall-clock timeouts)
     end_with_failsafe: bool = True
     disarm_at_end: bool = False
+    signing: mc.Signing | None = None  # MAVLink 2 signing: sign all, accept only signed
 
 
 @dataclass
@@ -128,7 +129,7 @@ class GuidanceService:
         self.mission = scenario.mission
         self.endpoint = endpoint
         self.opt = options
-        self.codec = mc.Codec(1, mc.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.codec = mc.Codec(1, mc.MAV_COMP_ID_ONBOARD_COMPUTER, options.signing)
         self.parsers: dict[Peer, mc.Codec] = {}
         self.telemetry = Telemetry(options.target_system)
         self.commands = _Commands(self._send, self.codec)
@@ -177,7 +178,7 @@ class GuidanceService:
         t_in = time.perf_counter()
         parser = self.parsers.get(peer)
         if parser is None:
-            parser = self.parsers.setdefault(peer, mc.Codec(0, 0))
+            parser = self.parsers.setdefault(peer, mc.Codec(0, 0, self.opt.signing))
         for msg in parser.feed(data):
             self._tlog(bytes(msg.get_msgbuf()))
             try:
@@ -496,11 +497,19 @@ class GuidanceService:
         obs = f"nearest obstacle {near:.1f} m" if math.isfinite(near) else "no obstacle seen"
         dropped = sum(p.stats.bad_frames for p in self.parsers.values())
         foreign = sum(tel.counters.foreign.values())
+        signing = ""
+        if self.opt.signing is not None:
+            unsigned = sum(p.stats.unsigned for p in self.parsers.values())
+            bad_sig = sum(p.stats.bad_signature for p in self.parsers.values())
+            replayed = sum(p.stats.replayed for p in self.parsers.values())
+            signing = (
+                f" (signing: {unsigned} unsigned, {bad_sig} bad signature, {replayed} replayed)"
+            )
         return (
             f"[{self.phase}] {mode} {'armed' if tel.armed else 'disarmed'} | {link} | "
             f"t {self.mission_t:.1f}/{self.scenario.duration_s:.0f} s | {err} | {obs} | "
-            f"dropped {dropped} frames, {foreign} foreign, {tel.counters.out_of_order} "
-            f"out of order"
+            f"dropped {dropped} frames{signing}, {foreign} foreign, "
+            f"{tel.counters.out_of_order} out of order"
         )
 
     async def _configure(self) -> None:

@@ -3,7 +3,15 @@
 :class:`Codec` wraps pymavlink's generated ``MAVLink(file=None)`` (the ArduPilot dialect, a
 superset of common) with robust parsing: ``feed(bytes) -> list of messages``,
 ``encode(msg) -> bytes``. It never touches a socket or a clock. Bytes that do not form a valid
-frame (bad CRC, truncation, garbage) are counted in :attr:`Codec.stats`, never raised.
+frame (bad CRC, truncation, garbage) are counted in :attr:`Codec.stats`, never raised. The
+parser's buffer is compacted after every ``feed``, so it holds at most one partial frame
+(pymavlink's own keeps every byte until a feed happens to end on a frame boundary).
+
+With a :class:`Signing` configuration (MAVLink 2 signing, pymavlink's implementation) every
+message it encodes is signed, and every incoming message that is unsigned, wrongly signed or
+replayed is rejected and counted (``stats.unsigned``, ``stats.bad_signature``,
+``stats.replayed``). The one exception to "no I/O" is signing's timestamp: its state file,
+and the wall clock it follows, are read and written by :mod:`vfmav.mavlink.signing`.
 
 The functions below it are the only place where MAVLink's cm, mm, cdeg, deg, ms, us and
 1e7-degree integers meet the project's SI units, and where MAVLink's clockwise sensor angles
@@ -12,13 +20,22 @@ meet the project's bearings (which are clockwise too: positive to the right).
 
 from __future__ import annotations
 
+import collections
+import hashlib
+import hmac
+import logging
 import math
+import struct
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from vfmav.geo import Home, from_ned, to_ned
+from vfmav.mavlink import signing as signing_io
+
+log = logging.getLogger(__name__)
 
 mav = mavlink2
 Message = Any  # pymavlink messages are dynamically typed
@@ -45,24 +62,118 @@ TYPE_MASK_ACCEL_IGNORE = 0b111000000
 TYPE_MASK_YAW_IGNORE = 1024
 TYPE_MASK_YAW_RATE_IGNORE = 2048
 UINT16_MAX = 65535
+REJECTED = {
+    "unsigned": "an unsigned",
+    "bad_signature": "a wrongly signed",
+    "replayed": "a replayed (or too old)",
+}
 
 
 @dataclass
 class CodecStats:
     messages: int = 0
     bad_frames: int = 0
+    """Every frame not delivered, the signing rejections below included."""
     bytes_in: int = 0
     bytes_out: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
+    unsigned: int = 0
+    """With signing on: frames without a signature (MAVLink 1 frames included)."""
+    bad_signature: int = 0
+    """With signing on: frames whose signature does not match the key."""
+    replayed: int = 0
+    """With signing on: correctly signed frames whose timestamp is not newer than the last
+    one of their stream (link id, system, component), or a new stream over a minute old."""
+
+    @property
+    def rejected_signing(self) -> int:
+        return self.unsigned + self.bad_signature + self.replayed
+
+
+@dataclass(frozen=True, eq=False)
+class Signing:
+    """MAVLink 2 signing configuration: the 32-byte key, the link id put in outgoing
+    signatures, and the file that keeps signing timestamps monotonic across restarts.
+
+    Every :class:`Codec` built with the same ``Signing`` object (the encoder and each
+    per-peer parser of one process) shares one signing state: the outgoing timestamp and
+    the last timestamp of every incoming stream (so a frame captured on one link cannot be
+    replayed on another). Build one with :meth:`from_key_file`.
+    """
+
+    key: bytes
+    link_id: int = 0
+    timestamp_file: Path | None = None
+    _session: list[signing_io.Session] = field(
+        default_factory=list, init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        if len(self.key) != signing_io.KEY_LEN:
+            raise ValueError(f"a signing key is {signing_io.KEY_LEN} bytes, not {len(self.key)}")
+        if not 0 <= self.link_id <= 255:
+            raise ValueError(f"signing link id {self.link_id}: must be 0..255")
+
+    @classmethod
+    def from_key_file(cls, path: str | Path, link_id: int = 0) -> Signing:
+        """The key from a key file (:func:`vfmav.mavlink.signing.read_key_file`), its
+        timestamps kept in ``KEYFILE.timestamp``; :class:`~vfmav.mavlink.signing.KeyFileError`
+        if the file cannot be used."""
+        key, how = signing_io.read_key_file(path)
+        log.info("MAVLink 2 signing on: key from %s (%s)", path, how)
+        return cls(key, link_id, signing_io.timestamp_path(path))
+
+    @property
+    def session(self) -> signing_io.Session:
+        """The shared signing state (made on first use: it reads the timestamp file)."""
+        if not self._session:
+            self._session.append(signing_io.Session(self.key, self.link_id, self.timestamp_file))
+        return self._session[0]
+
+
+class _MAVLink(mavlink2.MAVLink):  # type: ignore[misc]  # pymavlink is untyped
+    """pymavlink's MAVLink, with its ``check_signature`` reordered: the signature is
+    verified *before* the stream's timestamp is recorded. pymavlink records first, so one
+    forged frame (wrong signature, a far-future timestamp, the autopilot's ids) would make
+    every genuine frame of that stream look replayed: a denial of service without the key.
+    The outcome of each failed check is kept for :class:`Codec`'s counters."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.signature_rejects: collections.deque[str] = collections.deque()
+
+    def check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        st = self.signing
+        digest = hashlib.sha256(st.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            self.signature_rejects.append("bad_signature")
+            return False
+        link_id = msgbuf[-13]
+        low, high = struct.unpack("<IH", msgbuf[-12:-6])
+        timestamp = low + (high << 32)
+        stream = (link_id, src_system, src_component)
+        last = st.stream_timestamps.get(stream)
+        if (last is not None and timestamp <= last) or (
+            last is None and timestamp + signing_io.NEW_STREAM_WINDOW < st.timestamp
+        ):
+            self.signature_rejects.append("replayed")
+            return False
+        st.stream_timestamps[stream] = timestamp
+        st.timestamp = max(st.timestamp, timestamp)
+        return True
 
 
 class Codec:
     """Bytes in, messages out; messages in, bytes out. One instance per local identity."""
 
-    def __init__(self, system_id: int, component_id: int) -> None:
-        self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    def __init__(self, system_id: int, component_id: int, signing: Signing | None = None) -> None:
+        self.mav = _MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         self.stats = CodecStats()
+        self.signing = signing
+        self._session = signing.session if signing is not None else None
+        if self._session is not None:
+            self.mav.signing = self._session.state
 
     @property
     def system_id(self) -> int:
@@ -82,17 +193,26 @@ class Codec:
             self.mav.buf = bytearray()
             self.mav.buf_index = 0
             self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            self.mav.signature_rejects.clear()
             return []
+        mav = self.mav
+        if mav.buf_index:  # keep only the partial frame, never what was consumed
+            del mav.buf[: mav.buf_index]
+            mav.buf_index = 0
         out = []
         for m in msgs:
             kind = m.get_type()
             if kind == "BAD_DATA":
-                self._bad(_reason(str(getattr(m, "reason", ""))))
+                reason = _reason(str(getattr(m, "reason", "")))
+                if reason == "signature":
+                    reason = self._signature_reason(m)
+                self._bad(reason)
                 continue
             if kind.startswith("UNKNOWN"):  # an id this dialect does not know: unverifiable
                 self._bad("unknown_id")
                 continue
             out.append(m)
+        mav.signature_rejects.clear()
         self.stats.messages += len(out)
         return out
 
@@ -100,13 +220,55 @@ class Codec:
         self.stats.bad_frames += 1
         self.stats.by_reason[reason] = self.stats.by_reason.get(reason, 0) + 1
 
+    def _signature_reason(self, bad: Message) -> str:
+        """unsigned | bad_signature | replayed, for a frame signing rejected."""
+        data = bytes(bad.data)
+        signed = (
+            len(data) > 2
+            and data[0] == mavlink2.PROTOCOL_MARKER_V2
+            and data[2] & mavlink2.MAVLINK_IFLAG_SIGNED
+        )
+        if not signed:
+            reason = "unsigned"
+            self.stats.unsigned += 1
+        else:
+            rejects = self.mav.signature_rejects
+            reason = rejects.popleft() if rejects else "bad_signature"
+            if reason == "replayed":
+                self.stats.replayed += 1
+            else:
+                self.stats.bad_signature += 1
+        n = self.stats.rejected_signing
+        if n in (1, 10, 100) or n % 1000 == 0:
+            src, msg_id = _frame_source(data)
+            log.warning(
+                "rejected %s frame (message id %s from %s): signing is on; %d rejected so far",
+                REJECTED[reason],
+                msg_id,
+                src,
+                n,
+            )
+        return reason
+
     def encode(self, msg: Message) -> bytes:
-        """Pack a message with this codec's identity and sequence number."""
+        """Pack a message with this codec's identity and sequence number (signed, with
+        :class:`Signing`)."""
+        if self._session is not None:
+            self._session.before_sign()
         buf: bytes = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.mav.total_packets_sent += 1
         self.stats.bytes_out += len(buf)
         return buf
+
+
+def _frame_source(data: bytes) -> tuple[str, str]:
+    """("system/component", message id) from a raw frame's header, as far as it goes."""
+    if len(data) >= 10 and data[0] == mavlink2.PROTOCOL_MARKER_V2:
+        return f"{data[5]}/{data[6]}", str(data[7] | data[8] << 8 | data[9] << 16)
+    if len(data) >= 6 and data[0] == mavlink2.PROTOCOL_MARKER_V1:
+        return f"{data[3]}/{data[4]}", str(data[5])
+    return "?", "?"
 
 
 def _reason(text: str) -> str:
@@ -184,22 +346,23 @@ def obstacle_distance_points(msg: Message) -> list[tuple[float, float]]:
 
     Bin i is at ``angle_offset + i * increment`` degrees clockwise from the nose (body frame;
     ``increment_f`` wins when non-zero). 0, readings outside [min, max] (max+1 = nothing
-    seen) and UINT16_MAX (unknown) are not points. Only MAV_FRAME_BODY_FRD (and the legacy
-    0, which ArduPilot also reads as body-relative) are accepted; a north-aligned frame raises
-    ValueError.
+    seen) and UINT16_MAX (unknown) are not points; a non-finite increment or offset gives
+    none. Only MAV_FRAME_BODY_FRD (and the legacy 0, which ArduPilot also reads as
+    body-relative) are accepted; a north-aligned frame raises ValueError.
     """
     frame = int(msg.frame)
     if frame not in (MAV_FRAME_BODY_FRD, 0):
         raise ValueError(f"OBSTACLE_DISTANCE frame {frame} is not body-relative")
     inc = float(msg.increment_f) if msg.increment_f else float(msg.increment)
-    if inc <= 0.0:
-        return []
+    offset = float(msg.angle_offset)
+    if not (inc > 0.0 and math.isfinite(inc) and math.isfinite(offset)):
+        return []  # NaN or infinite angles: no bearing can be trusted
     lo, hi = int(msg.min_distance), int(msg.max_distance)
     out = []
     for i, d in enumerate(msg.distances):
         if d == UINT16_MAX or d == 0 or d < lo or d > hi:
             continue
-        ang = math.radians(float(msg.angle_offset) + i * inc)
+        ang = math.radians(offset + i * inc)
         ang = (ang + math.pi) % (2.0 * math.pi) - math.pi
         out.append((d / 100.0, ang))
     return out
