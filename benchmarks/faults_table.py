@@ -48,27 +48,30 @@ def fly(mission: str, faults: str) -> Row:
         str(ROOT / "configs" / f"{mission}.yaml"),
         "--lockstep",
         "--json",
+        "--set",
+        "service.after_failsafe=abort",
     ]
     if faults != "none":
         cmd += ["--link-faults", faults]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
-    metrics = json.loads(r.stdout) if r.returncode == 0 and r.stdout.strip() else {}
-    return Row(
-        mission, faults, r.returncode, metrics, "POSE STALE" in r.stderr, "LINK QUALITY" in r.stderr
-    )
+    ok = r.returncode in (0, 3)  # 3: aborted after a fail-safe stop
+    metrics = json.loads(r.stdout) if ok and r.stdout.strip() else {}
+    warned = "LINK QUALITY" in r.stderr or "LOOP DELAY" in r.stderr
+    return Row(mission, faults, r.returncode, metrics, "stop setpoint sent" in r.stderr, warned)
 
 
 def markdown(rows: list[Row]) -> str:
     lines = [
-        "| mission | link faults | max cross-track (m) | RMS (m) | collisions | "
+        "| mission | link faults | flown (s) | max cross-track (m) | RMS (m) | collisions | "
         "min clearance (m) | link warning | fail-safe stop |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         m = r.metrics
         clearance = m.get("min_obstacle_clearance_m")
         lines.append(
-            f"| {r.mission} | {r.faults} | {m.get('max_cross_track_m', float('nan')):.2f} | "
+            f"| {r.mission} | {r.faults} | {m.get('duration_s', float('nan')):.0f} | "
+            f"{m.get('max_cross_track_m', float('nan')):.2f} | "
             f"{m.get('rms_cross_track_m', float('nan')):.2f} | {m.get('collisions', '-')} | "
             f"{'-' if clearance is None else f'{clearance:.1f}'} | "
             f"{'yes' if r.link_warning else 'no'} | {'yes' if r.failsafe else 'no'} |"

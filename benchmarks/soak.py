@@ -64,8 +64,11 @@ async def soak(duration_s: float, sample_s: float) -> dict[str, Any]:
     path.write_text(MISSION.replace("DURATION", str(duration_s)))
     scenario = build(mission_mod.load(path))
     proc, conn = await start_sitl(str(path), [], True, 1.0, ["--link-faults", FAULTS])
-    svc = GuidanceService(scenario, endpoint(conn), Options(
-        autopilot="ardupilot", arm=True, set_mode=True, disarm_at_end=True))
+    svc = GuidanceService(
+        scenario,
+        endpoint(conn),
+        Options(autopilot="ardupilot", arm=True, set_mode=True, disarm_at_end=True),
+    )
     svc.log = RunLog(keep=KEEP_ROWS)
     samples: list[dict[str, float]] = []
     task = asyncio.create_task(svc.run())
@@ -74,38 +77,51 @@ async def soak(duration_s: float, sample_s: float) -> dict[str, Any]:
     while not task.done():
         await asyncio.sleep(sample_s)
         steps = svc.stats.steps
-        window = svc.stats.latencies_us[-max(1, steps - last_steps):] if steps > last_steps else []
+        recent = list(svc.stats.latencies_us)
+        window = recent[-max(1, steps - last_steps) :] if steps > last_steps else []
         last_steps = steps
         rows = svc.log.rows
-        samples.append({
-            "wall_s": time.monotonic() - t_wall0,
-            "mission_t_s": svc.mission_t,
-            "service_rss_mb": rss_mb(),
-            "sitl_rss_mb": rss_mb(proc.pid) if proc.returncode is None else float("nan"),
-            "latency_p50_us": statistics.median(window) if window else float("nan"),
-            "latency_p99_us": sorted(window)[int(0.99 * (len(window) - 1))] if window else
-            float("nan"),
-            "cross_track_m": abs(rows[-1][-2]) if rows else float("nan"),
-        })
+        samples.append(
+            {
+                "wall_s": time.monotonic() - t_wall0,
+                "mission_t_s": svc.mission_t,
+                "service_rss_mb": rss_mb(),
+                "sitl_rss_mb": rss_mb(proc.pid) if proc.returncode is None else float("nan"),
+                "latency_p50_us": statistics.median(window) if window else float("nan"),
+                "latency_p99_us": sorted(window)[int(0.99 * (len(window) - 1))]
+                if window
+                else float("nan"),
+                "cross_track_m": abs(rows[-1][-2]) if rows else float("nan"),
+            }
+        )
     await task
     await stop_sitl(proc)
     tail = [r for r in svc.log.rows if r[0] > duration_s - 600.0]
-    steady = [s for s in samples if s["mission_t_s"] > min(300.0, duration_s / 4)
-              and s["latency_p99_us"] == s["latency_p99_us"]]  # after warm-up, not NaN
+    # steady state: after the bounded run log has filled (KEEP_ROWS rows) and warm-up
+    settle_s = min(KEEP_ROWS / 20.0 + 300.0, duration_s / 2)
+    steady = [
+        s
+        for s in samples
+        if s["mission_t_s"] > settle_s and s["latency_p99_us"] == s["latency_p99_us"]
+    ]
     first, last = (steady[0], steady[-1]) if steady else (samples[0], samples[-1])
     return {
         "simulated_s": svc.mission_t,
         "wall_s": time.monotonic() - t_wall0,
         "steps": svc.stats.steps,
         "link_faults": FAULTS,
-        "service_rss_mb_first_last_max": [first["service_rss_mb"], last["service_rss_mb"],
-                                          max(s["service_rss_mb"] for s in samples)],
+        "service_rss_mb_first_last_max": [
+            first["service_rss_mb"],
+            last["service_rss_mb"],
+            max(s["service_rss_mb"] for s in samples),
+        ],
         "sitl_rss_mb_first_last": [first["sitl_rss_mb"], last["sitl_rss_mb"]],
         "latency_p99_us_first_last_window": [first["latency_p99_us"], last["latency_p99_us"]],
         "latency_p50_us_first_last_window": [first["latency_p50_us"], last["latency_p50_us"]],
         "last_10_min_max_cross_track_m": max(abs(r[-2]) for r in tail) if tail else None,
-        "last_10_min_rms_cross_track_m": (statistics.fmean(r[-2] ** 2 for r in tail) ** 0.5
-                                          if tail else None),
+        "last_10_min_rms_cross_track_m": (
+            statistics.fmean(r[-2] ** 2 for r in tail) ** 0.5 if tail else None
+        ),
         "stale_stops": svc.stats.stale_stops,
         "samples": samples,
     }

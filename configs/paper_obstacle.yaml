@@ -21,4 +21,7 @@ avoidance:
   scanner: {fov_rad: pi, beams: 181, range_m: 200}
 obstacles:
   - circle: {centre_m: [400, 250], radius_m: 100}
+# Live: the paper's repulsion (k_o = 10) turns the vehicle within a control period, so the
+# loop cannot absorb delay; past 80 ms of loop age the service stops the vehicle.
+service: {loop_delay_max_s: 0.08}
 sim: {rate_hz: 50, duration_s: 150}

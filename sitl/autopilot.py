@@ -239,6 +239,10 @@ class Autopilot:
         else:
             self._ack(msg, peer, mav.MAV_RESULT_UNSUPPORTED)
 
+    def _on_timesync(self, msg: Any, peer: Peer) -> None:
+        if int(msg.tc1) == 0:  # a request: answer with our clock (ns since boot), echo ts1
+            self.send(self.m.timesync_encode(self.t_us * 1000, int(msg.ts1)), peer)
+
     def _on_set_mode(self, msg: Any, peer: Peer) -> None:
         self.set_mode(int(msg.custom_mode))
 

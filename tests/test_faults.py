@@ -24,7 +24,7 @@ pytestmark = pytest.mark.e2e
 @pytest.mark.parametrize("mission", faults_table.MISSIONS)
 def test_mission_under_link_faults(mission: str, faults: str) -> None:
     row = faults_table.fly(mission, faults)
-    assert row.returncode == 0
+    assert row.returncode == (3 if row.failsafe else 0)  # a fail-safe stop aborts the run
     m = row.metrics
     assert m["collisions"] == 0
     if mission == "paper_path_following":
@@ -32,8 +32,10 @@ def test_mission_under_link_faults(mission: str, faults: str) -> None:
         assert m["max_cross_track_m"] < 3.0 or row.failsafe
     else:
         assert m["min_obstacle_clearance_m"] > 0.0
-    if "loss=0.3" in faults:
+    if "loss=0.3" in faults or "delay_ms=200" in faults:
         assert row.link_warning  # a fault past what the law absorbs is said out loud
+    if "delay_ms=200" in faults:
+        assert row.failsafe  # 0.4 s of loop age: the service stops rather than steer
 
 
 def test_fault_spec_errors_are_one_line() -> None:

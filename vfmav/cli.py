@@ -314,6 +314,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
             json.dumps(metrics, indent=2) + "\n", encoding="utf-8"
         )
     report(metrics, args.json)
+    if "aborted" in result.service.exit_reason:
+        print(f"vfmav: {result.service.exit_reason}", file=sys.stderr)
+        return EXIT_ABORTED
     return 0
 
 

@@ -250,6 +250,9 @@ class ServiceSpec:
     the pilot), ``wait`` (always wait for the pilot) or ``abort`` (end the run).
     after_restart: an autopilot that restarted mid-mission: ``abort`` or ``resume``.
     link_warn_loss: warn when more than this share of pose frames go missing (over 5 s).
+    loop_delay_warn_s / loop_delay_max_s: the age of the loop (a pose's autopilot time to
+    the autopilot's clock when our answer reaches it, measured with TIMESYNC): past the first
+    a warning, past the second a fail-safe stop, as for a stale pose.
     """
 
     anchor: Literal["origin", "start"] = "origin"
@@ -261,6 +264,8 @@ class ServiceSpec:
     after_failsafe: Literal["resume", "wait", "abort"] = "resume"
     after_restart: Literal["resume", "abort"] = "abort"
     link_warn_loss: float = num(0.2, 0.0, 1.0)
+    loop_delay_warn_s: float = num(0.08, 0.0, 10.0, lo_open=True)
+    loop_delay_max_s: float = num(0.25, 0.0, 10.0, lo_open=True)
 
 
 @dataclass(frozen=True)

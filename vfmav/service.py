@@ -41,6 +41,8 @@ HEARTBEAT_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 1.0
 COMMAND_RETRIES = 6
 LINK_WINDOW_S = 5.0
+LATENCY_SAMPLES = 20_000
+TIMESYNC_PERIOD_S = 1.0
 STOP_SETPOINTS = 3
 LINK_LOST_S = 5.0
 STREAMED = (
@@ -76,7 +78,9 @@ class Options:
 
 @dataclass
 class Stats:
-    latencies_us: list[float] = field(default_factory=list)
+    latencies_us: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=LATENCY_SAMPLES)
+    )
     setpoints: int = 0
     steps: int = 0
     stale_stops: int = 0
@@ -161,6 +165,7 @@ class GuidanceService:
         self.resume_at: float | None = None
         self.pose_times: collections.deque[float] = collections.deque()
         self.link_warned_wall = -math.inf
+        self.delay_warned_wall = -math.inf
         self.world = scenario.world
         self._wall_clock = time.monotonic
 
@@ -207,6 +212,8 @@ class GuidanceService:
             log.info("autopilot profile: %s", self.profile.name)
         if msg.get_type() == "COMMAND_ACK" and msg.get_srcSystem() == tel.system:
             self.commands.on_ack(msg)
+        if msg.get_type() == "TIMESYNC" and tel.loop_delay_s is not None:
+            self._check_delay()
         if tel.restarted:
             tel.restarted = False
             self._on_restart()
@@ -309,7 +316,6 @@ class GuidanceService:
         cmd = step.command
         self._setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s)
         self.stats.latencies_us.append((time.perf_counter() - t_in) * 1e6)
-        del self.stats.latencies_us[:-100_000]
         self.stats.steps += 1
         self.mission_t = t
         clearance = self.world.clearance(state.x_m, state.y_m) if self.world.obstacles else math.inf
@@ -399,6 +405,36 @@ class GuidanceService:
         self.need_engage = True
 
     # -- tasks ------------------------------------------------------------------------------
+    async def _timesync(self) -> None:
+        """Measure the age of the loop in the autopilot's clock: TIMESYNC stamped with the
+        autopilot time of our newest pose; its answer carries the autopilot's time on
+        arrival. Every period while guiding; the verdict comes in :meth:`_check_delay`."""
+        while True:
+            await asyncio.sleep(TIMESYNC_PERIOD_S / self.opt.time_scale)
+            pose = self.telemetry.pose
+            if pose is not None and self.telemetry.system is not None:
+                self._send(self.codec.mav.timesync_encode(0, int(pose.t_s * 1e9)))
+
+    def _check_delay(self) -> None:
+        delay = self.telemetry.loop_delay_s
+        if delay is None or self.phase != "active" or self.failsafe_latch is not None:
+            return
+        svc = self.mission.service
+        now = self._wall_clock()
+        if delay > svc.loop_delay_max_s:
+            self._fail_safe(
+                f"LOOP DELAY {1000 * delay:.0f} ms (limit "
+                f"{1000 * svc.loop_delay_max_s:.0f} ms): the law would steer on "
+                "stale data"
+            )
+        elif delay > svc.loop_delay_warn_s and now - self.delay_warned_wall > 5.0:
+            self.delay_warned_wall = now
+            log.warning(
+                "LINK QUALITY: the loop is %.0f ms old when its setpoint arrives "
+                "(autopilot clock); the law assumes none",
+                1000 * delay,
+            )
+
     async def _heartbeats(self) -> None:
         while True:
             self._send(
@@ -425,27 +461,28 @@ class GuidanceService:
                 continue
             age = self._wall_clock() - self.last_pose_wall
             if age > wall_stale:
-                # no setpoint until the vehicle has left the guided mode and come back
-                # (with failsafe NONE there is no mode change to wait for)
-                none = self.mission.service.failsafe_mode == "NONE"
-                self.failsafe_latch = "released" if none else "latched"
-                self.paused_since = self.telemetry.pose.t_s if self.telemetry.pose else None
-                self.stats.stale_stops += 1
-                log.error(
-                    "POSE STALE: no fresh pose for %.2f s (limit %.2f s): stop setpoint "
-                    "sent, asking for %s",
-                    age,
-                    wall_stale,
-                    self.mission.service.failsafe_mode,
+                self._fail_safe(
+                    f"POSE STALE: no fresh pose for {age:.2f} s (limit {wall_stale:.2f} s)"
                 )
-                self._stop_setpoints()
-                self.failsafe_task = asyncio.create_task(self._stale_failsafe())
+
+    def _fail_safe(self, reason: str) -> None:
+        """Stop now, then the failsafe mode; no setpoint until the vehicle has left the
+        guided mode and come back (with failsafe NONE there is no mode change to wait for)."""
+        none = self.mission.service.failsafe_mode == "NONE"
+        self.failsafe_latch = "released" if none else "latched"
+        self.paused_since = self.telemetry.pose.t_s if self.telemetry.pose else None
+        self.stats.stale_stops += 1
+        log.error(
+            "%s: stop setpoint sent, asking for %s", reason, self.mission.service.failsafe_mode
+        )
+        self._stop_setpoints()
+        self.failsafe_task = asyncio.create_task(self._stale_failsafe())
 
     async def _stale_failsafe(self) -> None:
         await self._failsafe()
         after = self.mission.service.after_failsafe
         if after == "abort":
-            self.exit_reason = "stale pose: mission aborted (after_failsafe is abort)"
+            self.exit_reason = "fail-safe stop: mission aborted (after_failsafe is abort)"
             self.done.set()
         elif after == "resume":
             self.need_engage = True
@@ -611,6 +648,9 @@ class GuidanceService:
             )
             if len(self.pose_times) < 2 or not fresh:
                 continue
+            delay = self.telemetry.loop_delay_s
+            if delay is not None and delay > self.mission.service.loop_delay_max_s:
+                continue  # the loop is still too slow to steer with
             if self.pose_times[-1] - self.pose_times[0] < 1.0:
                 continue
             self.need_engage = False
@@ -652,6 +692,7 @@ class GuidanceService:
                 tasks = [
                     tg.create_task(self._heartbeats()),
                     tg.create_task(self._watchdog()),
+                    tg.create_task(self._timesync()),
                     tg.create_task(self._status()),
                 ]
                 try:
