@@ -85,18 +85,28 @@ class FaultyChannel:
         drop it)."""
         self.spoiled = spoiled
         self.f = faults
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.rngs: dict[int, np.random.Generator] = {}
         self.queue: list[tuple[int, int, bytes, Any]] = []
         self.order = itertools.count()
         self.held: tuple[bytes, Any] | None = None
         self.counters = FaultCounters()
 
-    def _delay_us(self) -> int:
-        jitter = float(self.rng.uniform(0.0, self.f.jitter_ms)) if self.f.jitter_ms > 0 else 0.0
+    def _rng(self, kind: int) -> np.random.Generator:
+        """One generator per message id: frames sent on wall-clock timers (heartbeats) do not
+        shift the faults that poses and setpoints meet, so lockstep runs repeat."""
+        rng = self.rngs.get(kind)
+        if rng is None:
+            rng = self.rngs[kind] = np.random.default_rng((self.seed, kind))
+        return rng
+
+    def _delay_us(self, rng: np.random.Generator) -> int:
+        jitter = float(rng.uniform(0.0, self.f.jitter_ms)) if self.f.jitter_ms > 0 else 0.0
         return int((self.f.delay_ms + jitter) * 1000.0)
 
-    def push(self, frame: bytes, meta: Any, now_us: int) -> None:
-        f, rng, c = self.f, self.rng, self.counters
+    def push(self, frame: bytes, meta: Any, now_us: int, kind: int = 0) -> None:
+        """Queue one frame; ``kind`` (its message id) picks the random stream."""
+        f, rng, c = self.f, self._rng(kind), self.counters
         c.frames += 1
         draws = rng.random(4)  # always four draws a frame: one fault does not shift the rest
         if draws[0] < f.loss:
@@ -116,13 +126,14 @@ class FaultyChannel:
                 self.held = (frame, meta)  # goes out after the next frame
                 c.reordered += 1
                 continue
-            self._queue(frame, meta, now_us)
+            self._queue(frame, meta, now_us, rng)
             if self.held is not None and (frame, meta) != self.held:
                 held, self.held = self.held, None
-                self._queue(*held, now_us)
+                self._queue(*held, now_us, rng)
 
-    def _queue(self, frame: bytes, meta: Any, now_us: int) -> None:
-        heapq.heappush(self.queue, (now_us + self._delay_us(), next(self.order), frame, meta))
+    def _queue(self, frame: bytes, meta: Any, now_us: int, rng: np.random.Generator) -> None:
+        delay = self._delay_us(rng)
+        heapq.heappush(self.queue, (now_us + delay, next(self.order), frame, meta))
 
     def release(self, now_us: int, deliver: Callable[[bytes, Any], None]) -> None:
         q = self.queue

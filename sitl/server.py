@@ -92,7 +92,7 @@ class SitlServer:
         for msg in framer.feed(data):
             if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                 self._replied()  # the companion answered; the wire may still lose it
-            self.up.push(bytes(msg.get_msgbuf()), peer, self.link_us)
+            self.up.push(bytes(msg.get_msgbuf()), peer, self.link_us, msg.get_msgId())
         self.dropped += framer.stats.bad_frames - before
         self.up.release(self.link_us, self._receive_frame)
         self.flush()
@@ -137,7 +137,9 @@ class SitlServer:
         if self.faults is not None:
             for msg, peer in out:
                 pose_us = self.ap.t_us if msg.get_type() == "LOCAL_POSITION_NED" else None
-                self.down.push(self.ap.codec.encode(msg), (peer, pose_us), self.link_us)
+                self.down.push(
+                    self.ap.codec.encode(msg), (peer, pose_us), self.link_us, msg.get_msgId()
+                )
             self.down.release(self.link_us, self._deliver)
             return
         if not out:

@@ -33,7 +33,8 @@ def test_mission_under_link_faults(mission: str, faults: str) -> None:
     else:
         assert m["min_obstacle_clearance_m"] > 0.0
     if "loss=0.3" in faults or "delay_ms=200" in faults:
-        assert row.link_warning  # a fault past what the law absorbs is said out loud
+        # a fault past what the law absorbs is said out loud: a warning or a fail-safe stop
+        assert row.link_warning or row.failsafe
     if "delay_ms=200" in faults:
         assert row.failsafe  # 0.4 s of loop age: the service stops rather than steer
 

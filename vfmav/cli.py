@@ -296,7 +296,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             )
         )
     except (ServiceError, RuntimeError) as exc:
-        raise UserError(str(exc)) from None
+        raise Failure(str(exc)) from None
     if result is None:
         return 0
     law = scenario.mission.guidance.law

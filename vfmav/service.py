@@ -39,7 +39,8 @@ log = logging.getLogger(__name__)
 mav = mc.mav
 HEARTBEAT_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 1.0
-COMMAND_RETRIES = 6
+COMMAND_RETRIES = 10
+COMMAND_TIMEOUT_MAX_S = 2.0
 LINK_WINDOW_S = 5.0
 LATENCY_SAMPLES = 20_000
 TIMESYNC_PERIOD_S = 1.0
@@ -121,7 +122,7 @@ class _Commands:
                 try:
                     return await asyncio.wait_for(fut, delay)
                 except TimeoutError:
-                    delay *= 1.5
+                    delay = min(delay * 1.5, COMMAND_TIMEOUT_MAX_S)
             raise CommandError(f"command {command} not acknowledged after {COMMAND_RETRIES} tries")
         finally:
             self.pending.pop(command, None)
@@ -166,6 +167,8 @@ class GuidanceService:
         self.pose_times: collections.deque[float] = collections.deque()
         self.link_warned_wall = -math.inf
         self.delay_warned_wall = -math.inf
+        self.rates_task: asyncio.Task[None] | None = None
+        self.last_timesync_t = -math.inf
         self.world = scenario.world
         self._wall_clock = time.monotonic
 
@@ -220,6 +223,7 @@ class GuidanceService:
         if pose is not None:
             self.last_pose_wall = self._wall_clock()
             self._link_quality(pose.t_s)
+            self._timesync(pose)
             self._on_pose(pose, t_in)
 
     def _link_quality(self, t_s: float) -> None:
@@ -250,6 +254,15 @@ class GuidanceService:
                 LINK_WINDOW_S,
                 self.stale_s,
             )
+            # another client (a GCS) may have lowered the autopilot's stream rates: ask again
+            if self.phase == "active" and (self.rates_task is None or self.rates_task.done()):
+                self.rates_task = asyncio.create_task(self._ask_rates_again())
+
+    async def _ask_rates_again(self) -> None:
+        try:
+            await self._configure(initial=False)
+        except (CommandError, ServiceError) as exc:
+            log.warning("asking for the stream rates again: %s", exc)
 
     # -- the loop ---------------------------------------------------------------------------
     @property
@@ -405,15 +418,14 @@ class GuidanceService:
         self.need_engage = True
 
     # -- tasks ------------------------------------------------------------------------------
-    async def _timesync(self) -> None:
-        """Measure the age of the loop in the autopilot's clock: TIMESYNC stamped with the
-        autopilot time of our newest pose; its answer carries the autopilot's time on
-        arrival. Every period while guiding; the verdict comes in :meth:`_check_delay`."""
-        while True:
-            await asyncio.sleep(TIMESYNC_PERIOD_S / self.opt.time_scale)
-            pose = self.telemetry.pose
-            if pose is not None and self.telemetry.system is not None:
-                self._send(self.codec.mav.timesync_encode(0, int(pose.t_s * 1e9)))
+    def _timesync(self, pose: Pose) -> None:
+        """Measure the age of the loop in the autopilot's clock: once a second of autopilot
+        time, a TIMESYNC stamped with the autopilot time of the newest pose; its answer carries
+        the autopilot's time on arrival. The verdict comes in :meth:`_check_delay`."""
+        if pose.t_s - self.last_timesync_t < TIMESYNC_PERIOD_S and pose.t_s >= self.last_timesync_t:
+            return
+        self.last_timesync_t = pose.t_s
+        self._send(self.codec.mav.timesync_encode(0, int(pose.t_s * 1e9)))
 
     def _check_delay(self) -> None:
         delay = self.telemetry.loop_delay_s
@@ -549,7 +561,8 @@ class GuidanceService:
             f"{tel.counters.out_of_order} out of order"
         )
 
-    async def _configure(self) -> None:
+    async def _configure(self, initial: bool = True) -> None:
+        """Ask for the stream rates (and, the first time, the home for degree waypoints)."""
         rate = self.mission.service.telemetry_rate_hz
         interval_us = 1e6 / rate
         fallback = False
@@ -576,7 +589,7 @@ class GuidanceService:
                         self.target[0], self.target[1], stream, round(rate), 1
                     )
                 )
-        if self.mission.reference.waypoints_deg:
+        if initial and self.mission.reference.waypoints_deg:
             await self._get_home()
 
     async def _get_home(self) -> None:
@@ -658,7 +671,7 @@ class GuidanceService:
             try:
                 if self.reconfigure:  # a restarted autopilot forgot the stream rates
                     self.reconfigure = False
-                    await self._configure()
+                    await self._configure(initial=False)
                 await self._engage()
             except (CommandError, ServiceError) as exc:
                 log.error("could not resume: %s", exc)
@@ -692,7 +705,6 @@ class GuidanceService:
                 tasks = [
                     tg.create_task(self._heartbeats()),
                     tg.create_task(self._watchdog()),
-                    tg.create_task(self._timesync()),
                     tg.create_task(self._status()),
                 ]
                 try:
