@@ -72,7 +72,6 @@ class Options:
     stale_pose_s: float | None = None  # None: the mission's
     out: FsPath | None = None
     time_scale: float = 1.0  # simulated seconds per wall second (for wall-clock timeouts)
-    end_with_failsafe: bool = True
     disarm_at_end: bool = False
     signing: mc.Signing | None = None  # MAVLink 2 signing: sign all, accept only signed
 
@@ -725,9 +724,8 @@ class GuidanceService:
         controlling = self.phase in ("active", "ready") and self.telemetry.system is not None
         if controlling:
             self._stop_setpoints()
-            if self.opt.end_with_failsafe:
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(self._failsafe(), 5.0)
+            with contextlib.suppress(Exception):  # the failsafe mode; NONE asks for nothing
+                await asyncio.wait_for(self._failsafe(), 5.0)
             if self.opt.disarm_at_end:
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(
