@@ -39,9 +39,9 @@ vehicle:
   start: {x_m: 0, y_m: 0, heading_rad: 0}
   limits: {speed_max_m_s: 7, yaw_rate_max_rad_s: 1.0, accel_max_m_s2: 2}
   lags: {speed_tau_s: 0.1, yaw_rate_tau_s: 0.1}
+  estimate: {position_noise_m: 0.05, velocity_noise_m_s: 0.02, heading_noise_rad: 0.005}
 guidance: {k: 0.4, c: 2*sqrt(0.4)}
 sitl:
-  noise: {position_m: 0.05, velocity_m_s: 0.02, heading_rad: 0.005}
   seed: 11
 service: {telemetry_rate_hz: 20, status_period_s: 60}
 sim: {rate_hz: 20, duration_s: DURATION}

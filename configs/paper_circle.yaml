@@ -11,5 +11,5 @@ reference:
     - {speed_m_s: 20, yaw_rate_rad_s: -0.1}
 vehicle:
   start: {x_m: 100, y_m: 100, heading_rad: pi/4, speed_m_s: 20}
-guidance: {law: vf, k: 0.1, c: 2*sqrt(0.1), centripetal: true}
+guidance: {law: vf, form: paper, k: 0.1, c: 2*sqrt(0.1), centripetal: true}
 sim: {rate_hz: 50, duration_s: 120}

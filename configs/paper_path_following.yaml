@@ -18,6 +18,7 @@ vehicle:
   start: {x_m: 0, y_m: 0, heading_rad: pi/2, speed_m_s: 20}
 guidance:
   law: vf
+  form: paper          # the paper's exact law (eqs. 3-7): heading, v + dT Ff, no lead
   k: 0.1
   c: 2*sqrt(0.1)
   centripetal: true

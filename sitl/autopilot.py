@@ -19,11 +19,10 @@ import numpy as np
 
 from sitl import sensors
 from vfmav.geo import Home
-from vfmav.law import Limits
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
-from vfmav.mission import DistanceSensorSpec, NoiseSpec, ObstacleScanSpec
-from vfmav.model import Lags, Unicycle, UnicycleState
+from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
+from vfmav.model import Estimate, Unicycle, UnicycleState, measure
 from vfmav.world import World
 
 log = logging.getLogger(__name__)
@@ -92,6 +91,7 @@ PARAMS: dict[str, str] = {
     "SIM_POS_NOISE": "position noise, standard deviation (m)",
     "SIM_VEL_NOISE": "velocity noise, standard deviation (m/s)",
     "SIM_HDG_NOISE": "heading noise, standard deviation (rad)",
+    "SIM_HDG_BIAS": "heading estimate bias, + = clockwise of the truth (rad)",
 }
 PARAM_REAL32 = mav.MAV_PARAM_TYPE_REAL32
 
@@ -104,7 +104,7 @@ class VehicleConfig:
     home: Home
     distance_sensors: tuple[DistanceSensorSpec, ...]
     scan: ObstacleScanSpec
-    noise: NoiseSpec
+    estimate: Estimate
     guided_timeout_s: float
     physics_rate_hz: float
     seed: int
@@ -123,7 +123,7 @@ class Autopilot:
         self.t_us = 0
         self.state = cfg.start
         self.vehicle = cfg.vehicle
-        self.noise = cfg.noise
+        self.noise = cfg.estimate
         self.guided_timeout_s = cfg.guided_timeout_s
         self._noise_at: tuple[int, tuple[float, ...]] = (-1, ())
         self.armed = False
@@ -391,9 +391,10 @@ class Autopilot:
             "SIM_SPD_TAU": lags.speed_tau_s,
             "SIM_YAW_TAU": lags.yaw_rate_tau_s,
             "GUID_TIMEOUT": self.guided_timeout_s,
-            "SIM_POS_NOISE": n.position_m,
-            "SIM_VEL_NOISE": n.velocity_m_s,
-            "SIM_HDG_NOISE": n.heading_rad,
+            "SIM_POS_NOISE": n.position_noise_m,
+            "SIM_VEL_NOISE": n.velocity_noise_m_s,
+            "SIM_HDG_NOISE": n.heading_noise_rad,
+            "SIM_HDG_BIAS": n.heading_bias_rad,
         }[name]
 
     def set_param(self, name: str, value: float) -> None:
@@ -411,12 +412,14 @@ class Autopilot:
         elif name == "GUID_TIMEOUT":
             self.guided_timeout_s = max(value, 0.1)
         elif name == "SIM_POS_NOISE":
-            n = replace(n, position_m=value)
+            n = replace(n, position_noise_m=value)
         elif name == "SIM_VEL_NOISE":
-            n = replace(n, velocity_m_s=value)
+            n = replace(n, velocity_noise_m_s=value)
         elif name == "SIM_HDG_NOISE":
-            n = replace(n, heading_rad=value)
-        self.vehicle = Unicycle(lim, lags)
+            n = replace(n, heading_noise_rad=value)
+        elif name == "SIM_HDG_BIAS":
+            n = replace(n, heading_bias_rad=value)
+        self.vehicle = replace(self.vehicle, limits=lim, lags=lags)
         self.noise = n
 
     def _param_value(self, name: str, index: int) -> Any:
@@ -485,20 +488,12 @@ class Autopilot:
     def _noisy(self) -> tuple[float, float, float, float, float]:
         """The reported state: truth plus noise drawn from (seed, simulated time), so the same
         instant reads the same in every run, whatever came before."""
-        s, n = self.state, self.noise
-        vx, vy = s.velocity_ned
-        x, y, h = s.x_m, s.y_m, s.heading_rad
-        if n.position_m > 0 or n.velocity_m_s > 0 or n.heading_rad > 0:
-            if self._noise_at[0] != self.t_us:
-                rng = np.random.default_rng((self.cfg.seed, self.t_us))
-                self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
-            e = self._noise_at[1]
-            x += n.position_m * e[0]
-            y += n.position_m * e[1]
-            vx += n.velocity_m_s * e[2]
-            vy += n.velocity_m_s * e[3]
-            h += n.heading_rad * e[4]
-        return x, y, vx, vy, (h + math.pi) % (2 * math.pi) - math.pi
+        n = self.noise
+        if n.noisy and self._noise_at[0] != self.t_us:
+            rng = np.random.default_rng((self.cfg.seed, self.t_us))
+            self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
+        m = measure(self.state, n, self._noise_at[1] if n.noisy else ())
+        return m.x_m, m.y_m, m.vx_m_s, m.vy_m_s, m.heading_rad
 
     def _origin(self) -> Any:
         h = self.cfg.home
@@ -646,7 +641,7 @@ def config_from(
     mission: Any, home: Home | None = None, yaw_deg: float | None = None, system_id: int = 1
 ) -> VehicleConfig:
     """A :class:`VehicleConfig` from a mission (its vehicle, obstacles and ``sitl`` block)."""
-    from vfmav.guidance import build_world, mission_home
+    from vfmav.guidance import build_estimate, build_vehicle, build_world, mission_home
 
     v = mission.vehicle
     s = mission.sitl
@@ -656,20 +651,14 @@ def config_from(
         math.radians(yaw_deg) if yaw_deg is not None else v.start.heading_rad,
         v.start.speed_m_s,
     )
-    limits = Limits(
-        v.limits.speed_min_m_s,
-        v.limits.speed_max_m_s,
-        v.limits.yaw_rate_max_rad_s,
-        v.limits.accel_max_m_s2,
-    )
     return VehicleConfig(
-        vehicle=Unicycle(limits, Lags(v.lags.speed_tau_s, v.lags.yaw_rate_tau_s)),
+        vehicle=build_vehicle(mission),
         start=start,
         world=build_world(mission),
         home=home or mission_home(mission),
         distance_sensors=s.distance_sensors,
         scan=s.obstacle_distance,
-        noise=s.noise,
+        estimate=build_estimate(mission),
         guided_timeout_s=s.guided_timeout_s,
         physics_rate_hz=s.physics_rate_hz,
         seed=s.seed,

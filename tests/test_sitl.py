@@ -242,7 +242,10 @@ def test_circle_to_the_right_shows_in_the_right_bins_only(tmp_path: Path) -> Non
 
 
 def lockstep_run(tmp_path: Path) -> list[tuple[Any, ...]]:
-    world = world_file(tmp_path, "sitl: {noise: {position_m: 0.3, heading_rad: 0.01}, seed: 7}\n")
+    world = world_file(
+        tmp_path,
+        "vehicle: {estimate: {position_noise_m: 0.3, heading_noise_rad: 0.01}}\nsitl: {seed: 7}\n",
+    )
     with sitl("--world", str(world), "--lockstep") as s:
         m = connect(s.tcp())
         local, _ = drive_circle(m, 10.0)

@@ -79,6 +79,23 @@ def create_parser() -> argparse.ArgumentParser:
         "reorder=P,corrupt=P",
     )
     _signing_arg(d, " (the SITL uses the same key)")
+
+    i = sub.add_parser(
+        "identify",
+        help="measure the vehicle's inner loops (in GUIDED, which the pilot selects) and "
+        "print the vehicle block for a mission",
+    )
+    i.add_argument("--connect", required=True, metavar="CONN", help="as for run")
+    i.add_argument("--autopilot", choices=["ardupilot", "px4", "auto"], default="auto")
+    i.add_argument("--target-system", type=int, metavar="ID", help="as for run")
+    i.add_argument("--speed-low", type=float, default=2.0, metavar="M_S", help="first speed step")
+    i.add_argument("--speed-high", type=float, default=3.0, metavar="M_S", help="second step")
+    i.add_argument(
+        "--yaw-rate", type=float, default=0.2, metavar="RAD_S", help="yaw-rate step (+ and -)"
+    )
+    i.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="telemetry rate")
+    i.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    _signing_arg(i)
     return p
 
 
@@ -320,7 +337,69 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"sim": cmd_sim, "run": cmd_run, "demo": cmd_demo}
+def cmd_identify(args: argparse.Namespace) -> int:
+    from vfmav.identify import IdentifyService, Plan, fit
+    from vfmav.mavlink.link import LinkError, endpoint
+    from vfmav.service import Options, ServiceError
+
+    for name, value, hi in (
+        ("--speed-low", args.speed_low, 20.0),
+        ("--speed-high", args.speed_high, 20.0),
+        ("--yaw-rate", args.yaw_rate, 2.0),
+        ("--rate", args.rate, 200.0),
+    ):
+        if not 0.0 < value <= hi:
+            raise UserError(f"{name} {value:g}: must be > 0 and <= {hi:g}")
+    if args.speed_high <= args.speed_low:
+        raise UserError(f"--speed-high {args.speed_high:g}: must be above --speed-low")
+    if args.rate < 10.0:
+        raise UserError(f"--rate {args.rate:g}: at least 10 Hz is needed to see a dead time")
+    try:
+        ep = endpoint(args.connect)
+    except LinkError as exc:
+        raise UserError(f"--connect {exc}") from None
+    plan = Plan(args.speed_low, args.speed_high, args.yaw_rate)
+    svc = IdentifyService(
+        plan,
+        ep,
+        Options(
+            autopilot=args.autopilot,
+            target_system=args.target_system,
+            signing=load_signing(args.signing_key),
+        ),
+        args.rate,
+    )
+    log.info(
+        "identify: %.0f s of steps (speed %g -> %g m/s, yaw rate +-%g rad/s) once the vehicle "
+        "is armed in GUIDED; it needs about 60 m of clear ground ahead",
+        plan.duration_s,
+        args.speed_low,
+        args.speed_high,
+        args.yaw_rate,
+    )
+    try:
+        _run_async(svc.run())
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    except ServiceError as exc:
+        raise Failure(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"--connect {args.connect}: {exc.strerror or exc}") from None
+    if svc.exit_reason != "mission complete":
+        print(f"vfmav: {svc.exit_reason or 'stopped'}: no result", file=sys.stderr)
+        return EXIT_ABORTED
+    try:
+        result = fit(svc.record, plan)
+    except ValueError as exc:
+        raise Failure(f"identify: {exc}") from None
+    if args.json:
+        print(json.dumps(result.as_dict()))
+    else:
+        print(result.vehicle_yaml(), end="")
+    return 0
+
+
+COMMANDS = {"sim": cmd_sim, "run": cmd_run, "demo": cmd_demo, "identify": cmd_identify}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

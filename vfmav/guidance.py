@@ -15,7 +15,7 @@ from vfmav import law
 from vfmav.baselines import NLGLParams, PurePursuitParams, nlgl, pure_pursuit
 from vfmav.geo import Home, to_ned
 from vfmav.mission import Mission
-from vfmav.model import Lags, Unicycle, UnicycleState
+from vfmav.model import Estimate, InnerLoop, Lags, Unicycle, UnicycleState
 from vfmav.obstacle import AvoidanceParams
 from vfmav.reference import (
     ClosestPoint,
@@ -43,6 +43,7 @@ class Scenario:
     gains: law.VFGains
     avoidance: AvoidanceParams | None
     dt_s: float
+    estimate: Estimate = Estimate()
 
     @property
     def duration_s(self) -> float:
@@ -76,6 +77,32 @@ def mission_home(m: Mission) -> Home:
     return Home(h.lat_deg, h.lon_deg, h.alt_m)
 
 
+def build_vehicle(m: Mission) -> Unicycle:
+    """The mission's vehicle model: limits, lags and inner loops."""
+    lim, il = m.vehicle.limits, m.vehicle.inner_loop
+    return Unicycle(
+        law.Limits(
+            lim.speed_min_m_s, lim.speed_max_m_s, lim.yaw_rate_max_rad_s, lim.accel_max_m_s2
+        ),
+        Lags(m.vehicle.lags.speed_tau_s, m.vehicle.lags.yaw_rate_tau_s),
+        InnerLoop(
+            il.speed_integrator_s,
+            il.yaw_dead_time_s,
+            il.yaw_accel_max_rad_s2,
+            il.yaw_gain,
+            il.yaw_initial_gain,
+            il.yaw_recover_s,
+        ),
+    )
+
+
+def build_estimate(m: Mission) -> Estimate:
+    e = m.vehicle.estimate
+    return Estimate(
+        e.heading_bias_rad, e.heading_noise_rad, e.position_noise_m, e.velocity_noise_m_s
+    )
+
+
 def build(m: Mission, home: Home | None = None) -> Scenario:
     """Build a scenario; geometry that cannot be built raises ValueError.
 
@@ -99,13 +126,9 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         path = circle_path(
             c.centre_m, c.radius_m, r.speed_m_s, c.clockwise, c.start_angle_rad, r.spacing_m
         )
-    lim = m.vehicle.limits
+    vehicle = build_vehicle(m)
     if r.mode == "path":  # brake to a stop at the end of an open path
-        path = path.with_stop_at_end(lim.accel_max_m_s2)
-    limits = law.Limits(
-        lim.speed_min_m_s, lim.speed_max_m_s, lim.yaw_rate_max_rad_s, lim.accel_max_m_s2
-    )
-    lags = Lags(m.vehicle.lags.speed_tau_s, m.vehicle.lags.yaw_rate_tau_s)
+        path = path.with_stop_at_end(vehicle.limits.accel_max_m_s2)
     s = m.vehicle.start
     g = m.guidance
     a = m.avoidance
@@ -114,19 +137,42 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         mission=m,
         trajectory=trajectory,
         path=path,
-        vehicle=Unicycle(limits, lags),
+        vehicle=vehicle,
         start=UnicycleState(s.x_m, s.y_m, s.heading_rad, s.speed_m_s),
         world=build_world(m),
         scanner=Scanner(sc.fov_rad, sc.beams, sc.range_m),
-        gains=law.VFGains(g.k, g.c, g.centripetal, g.feedforward, g.turn_speed_floor_m_s),
+        gains=law.VFGains(
+            g.k,
+            g.c,
+            g.centripetal,
+            g.feedforward,
+            g.turn_speed_floor_m_s,
+            g.form,
+            g.speed_lead_s,
+            g.speed_band_m_s,
+            g.turn_time_s,
+        ),
         avoidance=AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m) if a.enabled else None,
         dt_s=1.0 / m.sim.rate_hz,
+        estimate=build_estimate(m),
     )
+
+
+def reported_state(
+    x_m: float, y_m: float, heading_rad: float, vx_m_s: float, vy_m_s: float
+) -> law.VehicleState:
+    """The law's input from a reported pose: forward speed along the heading, and the
+    velocity's course and size."""
+    speed = vx_m_s * math.cos(heading_rad) + vy_m_s * math.sin(heading_rad)
+    ground = math.hypot(vx_m_s, vy_m_s)
+    course = math.atan2(vy_m_s, vx_m_s) if ground > 0.0 else None
+    return law.VehicleState(x_m, y_m, heading_rad, speed, course, ground)
 
 
 @dataclass(frozen=True, slots=True)
 class Step:
-    """One guidance step: the command, the reference used, and the errors."""
+    """One guidance step: the command, the reference used, and the errors (from the measured
+    position, not the lead's prediction)."""
 
     command: law.Command
     reference: law.ReferencePoint
@@ -146,10 +192,31 @@ class Guidance:
         self._pp = PurePursuitParams(g.pure_pursuit.lookahead_m)
         self.limits = scenario.vehicle.limits
         self.previous_speed_m_s: float | None = None  # for the acceleration limit
+        self.speed_state_m_s: float | None = None  # the autopilot form's speed state
+        self.previous_yaw_rate_rad_s: float | None = None  # for the yaw lead
 
     def reset(self) -> None:
         """Forget the last command (after a pause, the limits start from the measured speed)."""
         self.previous_speed_m_s = None
+        self.speed_state_m_s = None
+        self.previous_yaw_rate_rad_s = None
+
+    def over_ground(self, state: law.VehicleState) -> law.VehicleState:
+        """The state the law works on: in the autopilot form, the velocity's direction and size
+        (course over ground) stand for heading and speed while the vehicle moves forward at
+        ``guidance.course_min_speed_m_s`` or more; below it (or in the paper's form) the
+        reported heading and forward speed."""
+        g = self.scenario.mission.guidance
+        gs = state.ground_speed_m_s
+        if (
+            g.form == "paper"
+            or state.course_rad is None
+            or gs is None
+            or gs < g.course_min_speed_m_s
+            or state.speed_m_s <= 0.0
+        ):
+            return law.VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
+        return law.VehicleState(state.x_m, state.y_m, state.course_rad, gs)
 
     def step(
         self,
@@ -159,19 +226,47 @@ class Guidance:
         dt_s: float | None = None,
     ) -> Step:
         sc = self.scenario
+        g = sc.mission.guidance
         dt = sc.dt_s if dt_s is None else dt_s
+        measured = state = self.over_ground(state)
+        lead = 0.0
+        if (
+            self.law == "vf"
+            and g.form == "autopilot"
+            and self.previous_yaw_rate_rad_s is not None
+            and g.yaw_lead_s > 0.0
+        ):
+            # the yaw-rate loop acts a dead time and a lag late: steer the vehicle from where
+            # it will be by then, on the arc the last command describes
+            lead = g.yaw_lead_s
+            state = law.predict(state, self.previous_yaw_rate_rad_s, lead)
         match = self.cursor.closest(state.x_m, state.y_m)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
-        ref = sc.trajectory.sample(t_s) if sc.trajectory is not None else match.reference()
+        traj = sc.trajectory
+        ref = traj.sample(t_s + lead) if traj is not None else match.reference()
         prev = self.previous_speed_m_s
         if self.law == "vf":
             cmd = law.guide(
-                state, ref, sc.gains, dt, self.limits, obstacle_points, sc.avoidance, prev
+                state,
+                ref,
+                sc.gains,
+                dt,
+                self.limits,
+                obstacle_points,
+                sc.avoidance,
+                prev,
+                self.speed_state_m_s,
             )
+            self.speed_state_m_s = cmd.speed_state_m_s
         elif self.law == "nlgl":
             cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits, prev)
         else:
             cmd = pure_pursuit(state, sc.path, match, self._pp, dt, self.limits, prev)
         self.previous_speed_m_s = cmd.speed_m_s
-        err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
+        self.previous_yaw_rate_rad_s = cmd.yaw_rate_rad_s
+        if lead:
+            ref_now = sc.trajectory.sample(t_s) if sc.trajectory is not None else ref
+            err = math.hypot(ref_now.x_m - measured.x_m, ref_now.y_m - measured.y_m)
+        else:
+            err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
         return Step(cmd, ref, match, err)

@@ -11,8 +11,14 @@ right). The vehicle is treated as a unit mass pulled by
   ``v_r omega_r`` along its normal plus ``dv_r/dt`` along its tangent,
 * the obstacle force ``Fo`` of eqs. 17-18 (see :mod:`vfmav.obstacle`), lateral only.
 
-The command is ``v_cmd = v + dT Ff`` and ``omega_cmd = (Fl + Fo) / v``. Two guards stand in
-for the singularities, each with a stated fallback:
+The command is ``omega_cmd = (Fl + Fo) / v`` and, in the paper's form, ``v_cmd = v + dT Ff``.
+In the ``autopilot`` form (the default; see :class:`VFGains`) the speed channel keeps its own
+speed state ``v_c``, integrated by ``dT Ff`` and held within ``speed_band_m_s`` of the measured
+speed and within the speed limits (so it cannot wind up against a cap or an acceleration the
+vehicle cannot make), and sends ``v_c + speed_lead_s Ff``: a speed loop with lag tau reaches
+the acceleration Ff when its setpoint leads by tau Ff. (The course over ground and the yaw
+lead are the caller's: :mod:`vfmav.guidance`.) Two guards stand in for the singularities,
+each with a stated fallback:
 
 * ``v -> 0``: the division uses ``max(|v|, |F| dT, turn_speed_floor)`` instead of ``v``: below
   the speed the force itself would add in one period, the heading turns by at most about
@@ -39,14 +45,16 @@ MIN_CENTRE_DISTANCE_M = 1e-6
 """Closer than this to the reference centre O the paper's Fc is undefined and taken as 0."""
 
 Feedforward = Literal["paper", "reference-acceleration"]
+Form = Literal["autopilot", "paper"]
 
 
 @dataclass(frozen=True, slots=True)
 class VehicleState:
     """Where the vehicle is: NED position (m), heading (rad), forward speed (m/s).
 
-    ``course_rad`` is the direction of the velocity used for the drag term; it defaults to the
-    heading (the paper's case).
+    ``course_rad`` and ``ground_speed_m_s`` are the direction and size of the measured
+    velocity, when there is one; the paper's form ignores them (see
+    :func:`vfmav.guidance.Guidance.step` for how the autopilot form uses them).
     """
 
     x_m: float
@@ -54,6 +62,7 @@ class VehicleState:
     heading_rad: float
     speed_m_s: float
     course_rad: float | None = None
+    ground_speed_m_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,7 +83,12 @@ class VFGains:
 
     k: spring constant (1/s^2, > 0). c: drag coefficient (1/s, > 0); c >= 2 sqrt(k) gives no
     overshoot on a line. centripetal: use Fc. feedforward: which Fc. turn_speed_floor_m_s: the
-    least speed the yaw-rate division uses (m/s, > 0).
+    least speed the yaw-rate division uses (m/s, > 0). form: ``paper`` (v_cmd = v + dT Ff) or
+    ``autopilot`` (the speed channel above, with speed_lead_s and speed_band_m_s).
+    turn_time_s: in the autopilot form, the least time over which the force's lateral part is
+    turned into heading at low speed (the ``|F| dT`` of the guard below becomes
+    ``|F| max(dT, turn_time_s)``): a yaw-rate loop with dead time and slew cannot turn a
+    stopped vehicle by the whole heading error in one period without limit-cycling.
     """
 
     k: float = 0.1
@@ -82,6 +96,10 @@ class VFGains:
     centripetal: bool = True
     feedforward: Feedforward = "paper"
     turn_speed_floor_m_s: float = 0.1
+    form: Form = "paper"
+    speed_lead_s: float = 0.0
+    speed_band_m_s: float = 0.5
+    turn_time_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +170,8 @@ class Command:
     force_lateral: float = 0.0
     obstacle: ObstacleForce | None = None
     extra: dict[str, float] = field(default_factory=dict)
+    speed_state_m_s: float | None = None
+    """The autopilot form's internal speed state after this step (None in the paper form)."""
 
     @property
     def saturated(self) -> bool:
@@ -184,6 +204,21 @@ def centripetal_force(
     return magnitude * ux, magnitude * uy
 
 
+def predict(state: VehicleState, yaw_rate_rad_s: float, ahead_s: float) -> VehicleState:
+    """Where the vehicle will be ``ahead_s`` from now holding its speed and ``yaw_rate_rad_s``
+    (along the arc they describe)."""
+    psi, v = state.heading_rad, state.speed_m_s
+    dpsi = yaw_rate_rad_s * ahead_s
+    if abs(dpsi) > 1e-9:
+        radius = v / yaw_rate_rad_s
+        x = state.x_m + radius * (math.sin(psi + dpsi) - math.sin(psi))
+        y = state.y_m - radius * (math.cos(psi + dpsi) - math.cos(psi))
+    else:
+        x = state.x_m + v * ahead_s * math.cos(psi)
+        y = state.y_m + v * ahead_s * math.sin(psi)
+    return VehicleState(x, y, math.remainder(psi + dpsi, math.tau), v)
+
+
 def guide(
     state: VehicleState,
     ref: ReferencePoint,
@@ -193,15 +228,18 @@ def guide(
     obstacle_points: Sequence[tuple[float, float]] = (),
     avoidance: AvoidanceParams | None = None,
     previous_speed_m_s: float | None = None,
+    speed_state_m_s: float | None = None,
 ) -> Command:
     """One step of the law: forces, raw command, then limits (once).
 
-    ``previous_speed_m_s`` is the last speed commanded, for the acceleration limit.
+    ``previous_speed_m_s`` is the last speed commanded, for the acceleration limit;
+    ``speed_state_m_s`` the autopilot form's speed state from the last step (None: start
+    from the measured speed).
     """
     psi = state.heading_rad
     fx, fy = math.cos(psi), math.sin(psi)
     v = state.speed_m_s
-    course = psi if state.course_rad is None else state.course_rad
+    course = psi if state.course_rad is None or gains.form == "paper" else state.course_rad
     vx, vy = v * math.cos(course), v * math.sin(course)
     ref_c, ref_s = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
 
@@ -224,9 +262,33 @@ def guide(
         obstacle = repulsion(obstacle_points, avoidance)
         f_obs = obstacle.lateral_force
 
-    divisor = max(abs(v), math.hypot(total_x, total_y) * dt_s, gains.turn_speed_floor_m_s)
-    raw_v = v + dt_s * f_fwd
-    raw_w = math.copysign(1.0, v if v != 0.0 else 1.0) * (f_lat + f_obs) / divisor
+    turn_time = dt_s if gains.form == "paper" else max(dt_s, gains.turn_time_s)
+    divisor = max(abs(v), math.hypot(total_x, total_y) * turn_time, gains.turn_speed_floor_m_s)
+    v_state: float | None = None
+    if gains.form == "paper":
+        raw_v = v + dt_s * f_fwd
+    else:
+        base = v if speed_state_m_s is None else speed_state_m_s
+        band = gains.speed_band_m_s
+        v_state = min(max(base + dt_s * f_fwd, v - band), v + band)
+        v_state = min(max(v_state, limits.speed_min_m_s), limits.speed_max_m_s)
+        raw_v = v_state + gains.speed_lead_s * f_fwd
+    # reversing flips the turn; a speed within the floor (noise about a standstill) does not
+    backwards = v < -gains.turn_speed_floor_m_s
+    raw_w = (-1.0 if backwards else 1.0) * (f_lat + f_obs) / divisor
     prev = v if previous_speed_m_s is None else previous_speed_m_s
     speed, yaw_rate, sat = limits.apply(raw_v, raw_w, prev, dt_s)
-    return Command(speed, yaw_rate, raw_v, raw_w, sat, ft, fd, fc, f_fwd, f_lat, obstacle)
+    return Command(
+        speed,
+        yaw_rate,
+        raw_v,
+        raw_w,
+        sat,
+        ft,
+        fd,
+        fc,
+        f_fwd,
+        f_lat,
+        obstacle,
+        speed_state_m_s=v_state,
+    )

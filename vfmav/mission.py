@@ -118,10 +118,69 @@ class LagsSpec:
 
 
 @dataclass(frozen=True)
+class InnerLoopSpec:
+    """The autopilot's loops beyond the lags (see :mod:`vfmav.model`); defaults are ideal."""
+
+    speed_integrator_s: float = num(0.0, 0.0, 100.0)
+    yaw_dead_time_s: float = num(0.0, 0.0, 5.0)
+    yaw_accel_max_rad_s2: float = num(math.inf, 0.0, lo_open=True, inf=True)
+    yaw_gain: float = num(1.0, 0.0, 10.0, lo_open=True)
+    yaw_initial_gain: float = num(1.0, 0.0, 10.0, lo_open=True)
+    yaw_recover_s: float = num(0.0, 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class EstimateSpec:
+    """What the autopilot reports: heading bias (rad, + = clockwise of the truth) and the
+    standard deviations of white noise on heading, each position and each velocity axis."""
+
+    heading_bias_rad: float = num(0.0, -math.pi, math.pi)
+    heading_noise_rad: float = num(0.0, 0.0, 1.0)
+    position_noise_m: float = num(0.0, 0.0, 100.0)
+    velocity_noise_m_s: float = num(0.0, 0.0, 100.0)
+
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "ideal": {},
+    # ArduPilot Rover 4.7 (SITL, default tuning) as measured through GUIDED: see the README's
+    # "the ardupilot-rover preset" and tests/test_inner_loop.py for each figure
+    "ardupilot-rover": {
+        "limits": {
+            "speed_min_m_s": 0.0,
+            "speed_max_m_s": 5.0,  # WP_SPEED
+            "yaw_rate_max_rad_s": 1.2,  # ATC_TURN_MAX_G 0.6 g at 5 m/s
+            "accel_max_m_s2": 1.0,  # ATC_ACCEL_MAX
+        },
+        "lags": {"speed_tau_s": 0.65, "yaw_rate_tau_s": 0.04},
+        "inner_loop": {
+            "speed_integrator_s": 1.0,
+            "yaw_dead_time_s": 0.1,
+            "yaw_accel_max_rad_s2": math.radians(120.0),  # ATC_STR_ACC_MAX
+            "yaw_gain": 0.975,
+            "yaw_initial_gain": 0.87,
+            "yaw_recover_s": 2.5,
+        },
+        "estimate": {
+            "heading_bias_rad": math.radians(1.0),
+            "heading_noise_rad": math.radians(0.2),
+            "position_noise_m": 0.02,
+            "velocity_noise_m_s": 0.03,
+        },
+    },
+}
+"""Vehicle presets: the blocks a ``vehicle.preset`` fills in; what the mission gives wins."""
+
+
+@dataclass(frozen=True)
 class VehicleSpec:
+    """``preset`` fills limits, lags, inner_loop and estimate; fields given override it."""
+
+    preset: Literal["ideal", "ardupilot-rover"] = "ideal"
     start: VehicleStartSpec = VehicleStartSpec()
     limits: LimitsSpec = LimitsSpec()
     lags: LagsSpec = LagsSpec()
+    inner_loop: InnerLoopSpec = InnerLoopSpec()
+    estimate: EstimateSpec = EstimateSpec()
 
 
 @dataclass(frozen=True)
@@ -136,7 +195,23 @@ class PurePursuitSpec:
 
 @dataclass(frozen=True)
 class GuidanceSpec:
+    """The law and its gains. ``form: autopilot`` (the default) is the law as it works
+    through a real autopilot: course over ground above ``course_min_speed_m_s``, the speed
+    channel and the lead below; ``form: paper`` is the paper's exact law (eqs. 3-7).
+
+    speed_lead_s: the speed loop's lag the speed setpoint leads by (s); speed_band_m_s: how far
+    the internal speed state may run from the measured speed (anti-windup, m/s); yaw_lead_s:
+    how far ahead (s) the law looks, along the arc the last command describes, for the
+    yaw-rate loop's dead time and lag; turn_time_s: at low speed, the least time the law takes
+    to turn the heading toward the force (see :class:`vfmav.law.VFGains`)."""
+
     law: Literal["vf", "nlgl", "pure-pursuit"] = "vf"
+    form: Literal["autopilot", "paper"] = "autopilot"
+    course_min_speed_m_s: float = num(1.0, 0.0, 100.0)
+    speed_lead_s: float = num(0.65, 0.0, 10.0)
+    speed_band_m_s: float = num(0.5, 0.0, 100.0, lo_open=True)
+    yaw_lead_s: float = num(0.15, 0.0, 5.0)
+    turn_time_s: float = num(0.6, 0.0, 100.0)
     k: float = num(0.1, 0.0, 1e6, lo_open=True)
     c: float = num(2.0 * math.sqrt(0.1), 0.0, 1e6, lo_open=True)
     centripetal: bool = True
@@ -178,6 +253,8 @@ class ObstacleSpec:
 class SimSpec:
     rate_hz: float = num(50.0, 0.0, 1000.0, lo_open=True)
     duration_s: float = num(90.0, 0.0, 1e6, lo_open=True)
+    seed: int = 0
+    """Seed of the estimate's noise offline (the SITL's is ``sitl.seed``)."""
 
 
 @dataclass(frozen=True)
@@ -215,22 +292,13 @@ class ObstacleScanSpec:
 
 
 @dataclass(frozen=True)
-class NoiseSpec:
-    """Standard deviations of the noise on reported telemetry."""
-
-    position_m: float = num(0.0, 0.0, 100.0)
-    velocity_m_s: float = num(0.0, 0.0, 100.0)
-    heading_rad: float = num(0.0, 0.0, 1.0)
-
-
-@dataclass(frozen=True)
 class SitlSpec:
-    """The built-in SITL: home, sensors, noise, guided timeout, physics rate, seed."""
+    """The built-in SITL: home, sensors, guided timeout, physics rate, noise seed (the noise
+    itself is the vehicle's: ``vehicle.estimate``)."""
 
     home: HomeSpec = HomeSpec()
     distance_sensors: tuple[DistanceSensorSpec, ...] = ()
     obstacle_distance: ObstacleScanSpec = ObstacleScanSpec()
-    noise: NoiseSpec = NoiseSpec()
     guided_timeout_s: float = num(3.0, 0.0, 600.0, lo_open=True)
     physics_rate_hz: float = num(200.0, 10.0, 5000.0)
     seed: int = 0
@@ -452,8 +520,28 @@ def load(path: str | Path, overrides: Sequence[str] = ()) -> Mission:
     return from_dict(data, source)
 
 
+def _with_preset(data: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The data with ``vehicle.preset``'s blocks filled in under what the mission gives."""
+    vehicle = data.get("vehicle")
+    if not isinstance(vehicle, Mapping):
+        return data
+    name = vehicle.get("preset", "ideal")
+    preset = PRESETS.get(name) if isinstance(name, str) else None
+    if not preset:
+        return data  # ideal, or a wrong name the loader reports
+    merged = dict(vehicle)
+    for block, values in preset.items():
+        given = vehicle.get(block)
+        if given is None:
+            merged[block] = dict(values)
+        elif isinstance(given, Mapping):
+            merged[block] = {**values, **given}
+    return {**data, "vehicle": merged}
+
+
 def from_dict(data: Mapping[str, Any], source: str = "<mission>") -> Mission:
     loader = _Loader(source)
+    data = _with_preset(data)
     mission: Mission = loader.record(Mission, data, "")
     mission = dataclasses.replace(mission, source=source)
     _check(mission, loader)

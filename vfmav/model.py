@@ -1,9 +1,21 @@
 """The vehicle model shared by ``vfmav sim`` and the built-in SITL.
 
-A unicycle (paper eq. 1) stepped at a fixed period, with first-order lags on speed and yaw
-rate (time constants in s; 0 = ideal, the paper's case) and the vehicle's physical limits
-(:class:`vfmav.law.Limits`) applied to what it is asked for. Positions integrate exactly along
-the arc the step's speed and yaw rate describe. Pure: no clock, no I/O.
+A unicycle (paper eq. 1) behind an autopilot-like pair of inner loops, and an estimator that
+reports the state with bias and noise. Pure: no clock, no I/O, no random draws of its own.
+
+Speed loop (what the autopilot does with a speed setpoint): the setpoint is clamped to the
+speed limits and ramped at ``limits.accel_max_m_s2`` (ArduPilot's ATC_ACCEL_MAX slews its
+target the same way); the speed follows the ramp through a first-order lag ``speed_tau_s``
+and, when ``speed_integrator_s`` > 0, an integrator on the speed error (time constant
+``speed_integrator_s``) that holds the ramp's lag and so overshoots when the ramp stops.
+
+Yaw-rate loop: the setpoint is clamped to ``limits.yaw_rate_max_rad_s``, delayed by
+``yaw_dead_time_s``, slewed at ``yaw_accel_max_rad_s2``, lagged by ``yaw_rate_tau_s``, and
+scaled by a gain that starts at ``yaw_initial_gain`` after each change and settles to
+``yaw_gain`` with time constant ``yaw_recover_s`` (a steering integrator catching up).
+
+With every parameter at its default (the ``ideal`` preset) the vehicle does what it is told at
+once, the paper's case. Positions integrate exactly along the arc each sub-step describes.
 """
 
 from __future__ import annotations
@@ -13,6 +25,10 @@ from dataclasses import dataclass
 
 from vfmav.geometry import wrap_pi
 from vfmav.law import Limits
+
+MAX_SUBSTEP_S = 0.005
+"""With any inner-loop dynamics, one :meth:`Unicycle.step` is split into sub-steps this long
+at most (a dead time or slew is then resolved to 5 ms whatever the caller's period)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,6 +40,68 @@ class Lags:
 
 
 @dataclass(frozen=True, slots=True)
+class InnerLoop:
+    """The autopilot's loops beyond first-order lags (see the module text); defaults ideal."""
+
+    speed_integrator_s: float = 0.0
+    yaw_dead_time_s: float = 0.0
+    yaw_accel_max_rad_s2: float = math.inf
+    yaw_gain: float = 1.0
+    yaw_initial_gain: float = 1.0
+    yaw_recover_s: float = 0.0
+
+    @property
+    def ideal(self) -> bool:
+        return self == IDEAL_LOOP
+
+
+IDEAL_LOOP = InnerLoop()
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """What the autopilot's estimator adds to the truth it reports: a constant heading bias
+    (rad, + = reported clockwise of the true heading) and white noise (standard deviations)
+    on heading (rad), each position axis (m) and each velocity axis (m/s)."""
+
+    heading_bias_rad: float = 0.0
+    heading_noise_rad: float = 0.0
+    position_noise_m: float = 0.0
+    velocity_noise_m_s: float = 0.0
+
+    @property
+    def noisy(self) -> bool:
+        return (
+            self.heading_noise_rad > 0 or self.position_noise_m > 0 or self.velocity_noise_m_s > 0
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Measured:
+    """The state as reported: NED position (m), velocity (m/s), heading estimate (rad)."""
+
+    x_m: float
+    y_m: float
+    vx_m_s: float
+    vy_m_s: float
+    heading_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class LoopState:
+    """The inner loops' memory: clock (s), speed ramp and integrator, yaw-rate pipeline."""
+
+    clock_s: float = 0.0
+    speed_ramp_m_s: float | None = None
+    speed_integral_m_s: float = 0.0
+    pending: tuple[tuple[float, float], ...] = ()  # (time it takes effect, yaw-rate setpoint)
+    yaw_delayed_rad_s: float = 0.0
+    yaw_slewed_rad_s: float = 0.0
+    yaw_lagged_rad_s: float = 0.0
+    yaw_catch_up_rad_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
 class UnicycleState:
     """True state: NED position (m), heading (rad), speed (m/s), yaw rate (rad/s)."""
 
@@ -32,6 +110,7 @@ class UnicycleState:
     heading_rad: float
     speed_m_s: float = 0.0
     yaw_rate_rad_s: float = 0.0
+    loop: LoopState = LoopState()
 
     @property
     def velocity_ned(self) -> tuple[float, float]:
@@ -47,12 +126,17 @@ def _lag(current: float, target: float, tau_s: float, dt_s: float) -> float:
     return current + (target - current) * (1.0 - math.exp(-dt_s / tau_s))
 
 
+def _toward(current: float, target: float, max_change: float) -> float:
+    return min(max(target, current - max_change), current + max_change)
+
+
 @dataclass(frozen=True, slots=True)
 class Unicycle:
-    """Vehicle dynamics: limits and lags; :meth:`step` advances one period."""
+    """Vehicle dynamics: limits, lags and inner loops; :meth:`step` advances one period."""
 
     limits: Limits = Limits()
     lags: Lags = Lags()
+    inner: InnerLoop = IDEAL_LOOP
 
     def step(
         self, state: UnicycleState, speed_cmd_m_s: float, yaw_rate_cmd_rad_s: float, dt_s: float
@@ -61,17 +145,77 @@ class Unicycle:
         v_target = min(max(speed_cmd_m_s, lim.speed_min_m_s), lim.speed_max_m_s)
         w_max = lim.yaw_rate_max_rad_s
         w_target = max(-w_max, min(w_max, yaw_rate_cmd_rad_s))
-        v = _lag(state.speed_m_s, v_target, self.lags.speed_tau_s, dt_s)
-        dv_max = lim.accel_max_m_s2 * dt_s
-        v = min(max(v, state.speed_m_s - dv_max), state.speed_m_s + dv_max)
-        w = _lag(state.yaw_rate_rad_s, w_target, self.lags.yaw_rate_tau_s, dt_s)
-        psi = state.heading_rad
-        dpsi = w * dt_s
+        n = 1 if self.inner.ideal else max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+        h = dt_s / n
+        for _ in range(n):
+            state = self._substep(state, v_target, w_target, h)
+        return state
+
+    def _substep(
+        self, s: UnicycleState, v_target: float, w_target: float, dt: float
+    ) -> UnicycleState:
+        ip, lp = self.inner, s.loop
+        ramp = s.speed_m_s if lp.speed_ramp_m_s is None else lp.speed_ramp_m_s
+        v, ramp, integral = speed_response(
+            self, s.speed_m_s, ramp, lp.speed_integral_m_s, v_target, dt
+        )
+        clock = lp.clock_s + dt
+        delayed, pending = lp.yaw_delayed_rad_s, lp.pending
+        if ip.yaw_dead_time_s > 0.0:
+            if not pending or pending[-1][1] != w_target:
+                pending = (*pending, (clock + ip.yaw_dead_time_s - 1e-9, w_target))
+            while pending and pending[0][0] <= clock:
+                delayed, pending = pending[0][1], pending[1:]
+        else:
+            delayed = w_target
+        slewed, lagged, catch_up, w = yaw_response(
+            self, lp.yaw_slewed_rad_s, lp.yaw_lagged_rad_s, lp.yaw_catch_up_rad_s, delayed, dt
+        )
+        loop = LoopState(clock, ramp, integral, pending, delayed, slewed, lagged, catch_up)
+        psi = s.heading_rad
+        dpsi = w * dt
         if abs(dpsi) > 1e-9:
             radius = v / w
-            x = state.x_m + radius * (math.sin(psi + dpsi) - math.sin(psi))
-            y = state.y_m - radius * (math.cos(psi + dpsi) - math.cos(psi))
+            x = s.x_m + radius * (math.sin(psi + dpsi) - math.sin(psi))
+            y = s.y_m - radius * (math.cos(psi + dpsi) - math.cos(psi))
         else:
-            x = state.x_m + v * dt_s * math.cos(psi + 0.5 * dpsi)
-            y = state.y_m + v * dt_s * math.sin(psi + 0.5 * dpsi)
-        return UnicycleState(x, y, wrap_pi(psi + dpsi), v, w)
+            x = s.x_m + v * dt * math.cos(psi + 0.5 * dpsi)
+            y = s.y_m + v * dt * math.sin(psi + 0.5 * dpsi)
+        return UnicycleState(x, y, wrap_pi(psi + dpsi), v, w, loop)
+
+
+def speed_response(
+    car: Unicycle, v: float, ramp: float, integral: float, v_target: float, dt: float
+) -> tuple[float, float, float]:
+    """One sub-step of the speed loop: (speed, ramp, integrator) after ``dt``."""
+    ramp = _toward(ramp, v_target, car.limits.accel_max_m_s2 * dt)
+    v = _lag(v, ramp + integral, car.lags.speed_tau_s, dt)
+    if car.inner.speed_integrator_s > 0.0:
+        integral += (ramp - v) * dt / car.inner.speed_integrator_s
+    return v, ramp, integral
+
+
+def yaw_response(
+    car: Unicycle, slewed: float, lagged: float, catch_up: float, delayed: float, dt: float
+) -> tuple[float, float, float, float]:
+    """One sub-step of the yaw-rate loop after its dead time, from the delayed setpoint:
+    (slewed, lagged, catch-up, yaw rate)."""
+    ip = car.inner
+    slewed = _toward(slewed, delayed, ip.yaw_accel_max_rad_s2 * dt)
+    lagged = _lag(lagged, slewed, car.lags.yaw_rate_tau_s, dt)
+    catch_up = _lag(catch_up, (ip.yaw_gain - ip.yaw_initial_gain) * lagged, ip.yaw_recover_s, dt)
+    return slewed, lagged, catch_up, ip.yaw_initial_gain * lagged + catch_up
+
+
+def measure(state: UnicycleState, est: Estimate, e: tuple[float, ...] = ()) -> Measured:
+    """What the estimator reports for ``state``; ``e`` holds five standard-normal draws
+    (x, y, vx, vy, heading) when the estimate is noisy."""
+    vx, vy = state.velocity_ned
+    x, y, h = state.x_m, state.y_m, state.heading_rad + est.heading_bias_rad
+    if e:
+        x += est.position_noise_m * e[0]
+        y += est.position_noise_m * e[1]
+        vx += est.velocity_noise_m_s * e[2]
+        vy += est.velocity_noise_m_s * e[3]
+        h += est.heading_noise_rad * e[4]
+    return Measured(x, y, vx, vy, wrap_pi(h))

@@ -27,7 +27,7 @@ from pathlib import Path as FsPath
 from typing import IO, Any
 
 from vfmav import metrics
-from vfmav.guidance import Guidance, Scenario, build
+from vfmav.guidance import Guidance, Scenario, build, reported_state
 from vfmav.law import VehicleState
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.autopilot import PROFILES, Profile, for_heartbeat
@@ -298,7 +298,7 @@ class GuidanceService:
             if self.phase == "active" and self.paused_since is None:
                 self.paused_since = pose.t_s
                 self.stats.pauses += 1
-                log.warning("vehicle left GUIDED/armed: guidance paused (no setpoints)")
+                self._paused()
             assert self.profile is not None
             if self.mission_t0 is None or self.profile.name == "px4":
                 # before the mission (and on PX4, whose OFFBOARD needs a live stream to be
@@ -322,6 +322,15 @@ class GuidanceService:
         if not 0.0 < dt <= 1.0:
             dt = self.scenario.dt_s
         self.last_step_t = pose.t_s
+        self._guide(pose, t, dt, t_in)
+
+    def _paused(self) -> None:
+        """The pilot took the vehicle out of GUIDED (or disarmed it) mid-mission."""
+        log.warning("vehicle left GUIDED/armed: guidance paused (no setpoints)")
+
+    def _guide(self, pose: Pose, t: float, dt: float, t_in: float) -> None:
+        """One guidance step at mission time ``t``: the law's setpoint for ``pose``."""
+        assert self.guidance is not None
         state = self._mission_frame(pose)
         points = self.telemetry.obstacle_points(pose.t_s, self.mission.service.obstacle_expiry_s)
         step = self.guidance.step(t, state, points if self.scenario.avoidance else (), dt)
@@ -379,8 +388,7 @@ class GuidanceService:
             x, y = sx + c * dx - s * dy, sy + s * dx + c * dy
             vx, vy = c * vx - s * vy, s * vx + c * vy
             h = h + rot
-        speed = vx * math.cos(h) + vy * math.sin(h)
-        return VehicleState(x, y, math.atan2(math.sin(h), math.cos(h)), speed)
+        return reported_state(x, y, math.atan2(math.sin(h), math.cos(h)), vx, vy)
 
     def _on_restart(self) -> None:
         started = self.mission_t0 is not None

@@ -7,9 +7,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from vfmav import metrics
-from vfmav.guidance import Guidance, Scenario
+from vfmav.guidance import Guidance, Scenario, reported_state
 from vfmav.law import VehicleState
+from vfmav.model import measure
 from vfmav.runlog import RunLog
 
 
@@ -29,11 +32,18 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
     sense = scenario.avoidance is not None and bool(world.obstacles)
     state = scenario.start
     log = RunLog()
+    est = scenario.estimate
+    rng = np.random.default_rng(scenario.mission.sim.seed) if est.noisy else None
     for n in range(n_steps + 1):
         t = n * dt
+        # the log and the metrics hold the truth; the law sees what the estimator reports
         vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
+        draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
+        m = measure(state, est, draws)
         points = scanner.points(world, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
-        step = guidance.step(t, vs, points)
+        step = guidance.step(
+            t, reported_state(m.x_m, m.y_m, m.heading_rad, m.vx_m_s, m.vy_m_s), points
+        )
         clearance = world.clearance(vs.x_m, vs.y_m) if world.obstacles else math.inf
         log.append(t, vs, step, clearance)
         if n < n_steps:

@@ -41,6 +41,8 @@ class Pose:
     heading_rad: float
     vx_m_s: float
     vy_m_s: float
+    yaw_rate_rad_s: float = 0.0
+    """ATTITUDE.yawspeed (rad/s, + = turning right) with the heading."""
 
     @property
     def speed_m_s(self) -> float:
@@ -77,7 +79,7 @@ class Telemetry:
         self.heartbeats = 0
         self.home: Home | None = None
         self.pose: Pose | None = None
-        self._attitude: tuple[float, float] | None = None  # (t_s, yaw)
+        self._attitude: tuple[float, float, float] | None = None  # (t_s, yaw, yaw rate)
         self._last_pos_t: float | None = None
         self._points: dict[tuple[str, int], tuple[float, list[tuple[float, float]]]] = {}
         self.counters = TelemetryCounters()
@@ -134,7 +136,12 @@ class Telemetry:
             if not math.isfinite(yaw):
                 self.counters.rejected_nan += 1
                 return None
-            self._attitude = (mc.ms_to_s(msg.time_boot_ms), yaw)
+            rate = float(msg.yawspeed)
+            self._attitude = (
+                mc.ms_to_s(msg.time_boot_ms),
+                yaw,
+                rate if math.isfinite(rate) else 0.0,
+            )
         elif kind == "LOCAL_POSITION_NED":
             return self._position(msg)
         elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
@@ -198,7 +205,13 @@ class Telemetry:
         if self._attitude is None or abs(t - self._attitude[0]) > ATTITUDE_MAX_AGE_S:
             return None
         self.pose = Pose(
-            t, float(msg.x), float(msg.y), self._attitude[1], float(msg.vx), float(msg.vy)
+            t,
+            float(msg.x),
+            float(msg.y),
+            self._attitude[1],
+            float(msg.vx),
+            float(msg.vy),
+            self._attitude[2],
         )
         self.counters.poses += 1
         return self.pose

@@ -1,0 +1,490 @@
+"""``vfmav identify``: measure a vehicle's inner loops and print the ``vehicle`` block for them.
+
+In GUIDED (which only the pilot selects: identify never changes the mode or arms), the
+vehicle is given a fixed plan of small steps, one setpoint per pose as the service sends them:
+
+* at rest, then speed 0 -> ``speed_low`` -> ``speed_high`` (straight): the speed loop;
+* at ``speed_high``, yaw rate 0 -> +``yaw_rate`` -> -``yaw_rate`` -> 0: the yaw-rate loop;
+* a stop.
+
+It needs about 60 m of clear ground ahead (and 2 ``speed_high / yaw_rate`` to the right).
+From the telemetry (LOCAL_POSITION_NED and ATTITUDE, autopilot time) it fits, by least
+squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent:
+
+* speed loop: ramp rate (``limits.accel_max_m_s2``), lag (``lags.speed_tau_s``), integrator
+  (``inner_loop.speed_integrator_s``), against the forward speed;
+* yaw-rate loop: dead time, slew, lag, steady gain, initial gain and its recovery time,
+  against ATTITUDE.yawspeed;
+* estimate: heading bias = mean of (heading - course over ground) while driving straight;
+  noise from second differences of heading, position and velocity on the straight legs.
+
+A dead time includes everything between the setpoint leaving and the vehicle answering (link,
+autopilot loop, actuator), which is what guidance has to lead. Anything that goes wrong (the
+pilot leaves GUIDED, the pose goes stale, the autopilot restarts) stops the vehicle and ends
+the run without a result.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from vfmav import mission as mission_mod
+from vfmav.guidance import build
+from vfmav.law import Limits
+from vfmav.mavlink.link import Endpoint
+from vfmav.mavlink.telemetry import Pose
+from vfmav.model import InnerLoop, Lags, Unicycle, speed_response, yaw_response
+from vfmav.service import GuidanceService, Options, ServiceError
+
+log = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+GRID_S = 0.005
+"""Time step of the fitting simulation (the model's own sub-step)."""
+SETTLE_S = 2.0
+"""Straight-line samples this soon after a setpoint change are left out of the estimate's
+statistics."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The step sequence: (duration s, speed m/s, yaw rate rad/s) per leg."""
+
+    speed_low_m_s: float = 2.0
+    speed_high_m_s: float = 3.0
+    yaw_rate_rad_s: float = 0.2
+
+    @property
+    def legs(self) -> tuple[tuple[float, float, float], ...]:
+        v1, v2, w = self.speed_low_m_s, self.speed_high_m_s, self.yaw_rate_rad_s
+        return (
+            (2.0, 0.0, 0.0),
+            (8.0, v1, 0.0),
+            (7.0, v2, 0.0),
+            (6.0, v2, w),
+            (6.0, v2, -w),
+            (4.0, v2, 0.0),
+            (3.0, 0.0, 0.0),
+        )
+
+    @property
+    def duration_s(self) -> float:
+        return sum(d for d, _, _ in self.legs)
+
+    @property
+    def speed_window_s(self) -> tuple[float, float]:
+        return 0.0, 17.0
+
+    @property
+    def yaw_window_s(self) -> tuple[float, float]:
+        return 16.5, 33.0
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        t0 = 0.0
+        for d, v, w in self.legs:
+            if t_s < t0 + d:
+                return v, w
+            t0 += d
+        return 0.0, 0.0
+
+
+@dataclass
+class Record:
+    """Telemetry and the setpoints sent, on autopilot time (s)."""
+
+    t: list[float] = field(default_factory=list)
+    x: list[float] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    vx: list[float] = field(default_factory=list)
+    vy: list[float] = field(default_factory=list)
+    heading: list[float] = field(default_factory=list)
+    yaw_rate: list[float] = field(default_factory=list)
+    cmd_speed: list[float] = field(default_factory=list)
+    cmd_yaw_rate: list[float] = field(default_factory=list)
+
+    def add(self, pose: Pose, t: float, v_cmd: float, w_cmd: float) -> None:
+        self.t.append(t)
+        self.x.append(pose.x_m)
+        self.y.append(pose.y_m)
+        self.vx.append(pose.vx_m_s)
+        self.vy.append(pose.vy_m_s)
+        self.heading.append(pose.heading_rad)
+        self.yaw_rate.append(pose.yaw_rate_rad_s)
+        self.cmd_speed.append(v_cmd)
+        self.cmd_yaw_rate.append(w_cmd)
+
+    def arrays(self) -> dict[str, FloatArray]:
+        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class Identified:
+    """What was fitted, in the mission's units, and how well (RMS residuals)."""
+
+    accel_max_m_s2: float
+    speed_tau_s: float
+    speed_integrator_s: float
+    yaw_dead_time_s: float
+    yaw_accel_max_rad_s2: float
+    yaw_rate_tau_s: float
+    yaw_gain: float
+    yaw_initial_gain: float
+    yaw_recover_s: float
+    heading_bias_rad: float
+    heading_noise_rad: float
+    position_noise_m: float
+    velocity_noise_m_s: float
+    speed_rms_m_s: float
+    yaw_rate_rms_rad_s: float
+
+    def vehicle_yaml(self) -> str:
+        """The ``vehicle`` block to paste into a mission (and the leads it suggests)."""
+        lead = self.yaw_dead_time_s + self.yaw_rate_tau_s
+        return "\n".join(
+            [
+                "# identified by vfmav identify "
+                f"(fit RMS: speed {self.speed_rms_m_s:.3f} m/s, "
+                f"yaw rate {self.yaw_rate_rms_rad_s:.4f} rad/s)",
+                "vehicle:",
+                f"  limits: {{accel_max_m_s2: {self.accel_max_m_s2:.3g}}}",
+                f"  lags: {{speed_tau_s: {self.speed_tau_s:.3g}, "
+                f"yaw_rate_tau_s: {self.yaw_rate_tau_s:.3g}}}",
+                "  inner_loop:",
+                f"    speed_integrator_s: {self.speed_integrator_s:.3g}",
+                f"    yaw_dead_time_s: {self.yaw_dead_time_s:.3g}",
+                f"    yaw_accel_max_rad_s2: {self.yaw_accel_max_rad_s2:.3g}",
+                f"    yaw_gain: {self.yaw_gain:.3g}",
+                f"    yaw_initial_gain: {self.yaw_initial_gain:.3g}",
+                f"    yaw_recover_s: {self.yaw_recover_s:.3g}",
+                "  estimate:",
+                f"    heading_bias_rad: {self.heading_bias_rad:.3g}"
+                f"  # {math.degrees(self.heading_bias_rad):.2f} deg",
+                f"    heading_noise_rad: {self.heading_noise_rad:.3g}",
+                f"    position_noise_m: {self.position_noise_m:.3g}",
+                f"    velocity_noise_m_s: {self.velocity_noise_m_s:.3g}",
+                "# the leads these suggest (README: tuning):",
+                f"# guidance: {{speed_lead_s: {self.speed_tau_s:.3g}, yaw_lead_s: {lead:.3g}}}",
+                "",
+            ]
+        )
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+# -- fitting ---------------------------------------------------------------------------------
+def nelder_mead(
+    f: Callable[[FloatArray], float], x0: FloatArray, step: FloatArray, iters: int = 600
+) -> FloatArray:
+    """Minimise ``f`` from ``x0`` (standard Nelder-Mead; ``step`` sizes the first simplex)."""
+    n = len(x0)
+    pts = [x0.astype(float)] + [x0 + np.eye(n)[i] * step[i] for i in range(n)]
+    vals = [f(p) for p in pts]
+    for _ in range(iters):
+        order = np.argsort(vals)
+        pts = [pts[i] for i in order]
+        vals = [vals[i] for i in order]
+        spread = max(float(np.max(np.abs(p - pts[0]))) for p in pts[1:])
+        if spread < 1e-4 and vals[-1] - vals[0] <= 1e-8 * abs(vals[0]) + 1e-15:
+            break
+        centre = np.mean(pts[:-1], axis=0)
+        worst = pts[-1]
+        xr = centre + (centre - worst)
+        fr = f(xr)
+        if fr < vals[0]:
+            xe = centre + 2.0 * (centre - worst)
+            fe = f(xe)
+            pts[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
+        elif fr < vals[-2]:
+            pts[-1], vals[-1] = xr, fr
+        else:
+            xc = centre + 0.5 * (worst - centre) if fr >= vals[-1] else centre + 0.5 * (xr - centre)
+            fc = f(xc)
+            if fc < min(fr, vals[-1]):
+                pts[-1], vals[-1] = xc, fc
+            else:  # shrink toward the best
+                pts = [pts[0]] + [pts[0] + 0.5 * (p - pts[0]) for p in pts[1:]]
+                vals = [vals[0]] + [f(p) for p in pts[1:]]
+    return np.asarray(pts[int(np.argmin(vals))], dtype=float)
+
+
+def _held(t_cmd: FloatArray, value: FloatArray, grid: FloatArray, delay: float) -> FloatArray:
+    """The setpoint (held from each send until the next) averaged over each grid step
+    ``(g - GRID_S, g]`` shifted by ``delay``: a dead time that is not a multiple of the step
+    still moves the result smoothly."""
+    seg = np.diff(np.append(t_cmd, t_cmd[-1] + 1e6))
+    cum = np.concatenate(([0.0], np.cumsum(value * seg)))
+    knots = np.append(t_cmd, t_cmd[-1] + 1e6)
+
+    def integral(t: FloatArray) -> FloatArray:
+        tt = np.clip(t, knots[0], knots[-1])
+        i = np.clip(np.searchsorted(knots, tt, side="right") - 1, 0, len(value) - 1)
+        return np.asarray(cum[i] + value[i] * (tt - knots[i]), dtype=float)
+
+    hi = grid - delay
+    lo = hi - GRID_S
+    out = (integral(hi) - integral(lo)) / GRID_S
+    before = hi <= knots[0]
+    out[before] = 0.0
+    return out
+
+
+def simulate_speed(
+    params: Sequence[float], t_cmd: FloatArray, v_cmd: FloatArray, t_s: FloatArray, v0: float
+) -> FloatArray:
+    """The model's speed at ``t_s`` for the setpoints (accel, tau, integrator)."""
+    accel, tau, integrator = params
+    car = Unicycle(Limits(accel_max_m_s2=accel), Lags(speed_tau_s=tau), InnerLoop(integrator))
+    grid = np.arange(t_s[0], t_s[-1] + GRID_S, GRID_S)
+    target = _held(t_cmd, v_cmd, grid, 0.0)
+    v, ramp, integral = v0, v0, 0.0
+    out = np.empty(len(grid))
+    for i, vt in enumerate(target):
+        v, ramp, integral = speed_response(car, v, ramp, integral, float(vt), GRID_S)
+        out[i] = v
+    return np.interp(t_s, grid, out)
+
+
+def simulate_yaw(
+    params: Sequence[float], t_cmd: FloatArray, w_cmd: FloatArray, t_s: FloatArray
+) -> FloatArray:
+    """The model's yaw rate at ``t_s`` for the setpoints (dead time, slew, lag, gain,
+    initial gain, recovery time)."""
+    dead, slew, tau, gain, g0, recover = params
+    car = Unicycle(
+        Limits(), Lags(yaw_rate_tau_s=tau), InnerLoop(0.0, dead, slew, gain, g0, recover)
+    )
+    grid = np.arange(t_s[0], t_s[-1] + GRID_S, GRID_S)
+    delayed = _held(t_cmd, w_cmd, grid, dead)
+    slewed = lagged = catch_up = 0.0
+    out = np.empty(len(grid))
+    for i, wd in enumerate(delayed):
+        slewed, lagged, catch_up, out[i] = yaw_response(
+            car, slewed, lagged, catch_up, float(wd), GRID_S
+        )
+    return np.interp(t_s, grid, out)
+
+
+def _window(a: dict[str, FloatArray], lo: float, hi: float) -> npt.NDArray[np.bool_]:
+    return np.asarray((a["t"] >= lo) & (a["t"] <= hi))
+
+
+def _first_change(t: FloatArray, cmd: FloatArray, after: float) -> float:
+    i = np.nonzero((t >= after) & (np.abs(np.diff(cmd, prepend=cmd[0])) > 1e-9))[0]
+    return float(t[i[0]]) if len(i) else after
+
+
+def fit_speed(a: dict[str, FloatArray], plan: Plan) -> tuple[tuple[float, float, float], float]:
+    sel = _window(a, *plan.speed_window_s)
+    t, cmd = a["t"][sel], a["cmd_speed"][sel]
+    speed = (a["vx"] * np.cos(a["heading"]) + a["vy"] * np.sin(a["heading"]))[sel]
+    t_step = _first_change(t, cmd, t[0])
+    # first guesses: the ramp's slope between 20% and 80% of the first step, a short lag
+    v1 = plan.speed_low_m_s
+    i20 = np.nonzero(speed > 0.2 * v1)[0]
+    i80 = np.nonzero(speed > 0.8 * v1)[0]
+    accel0 = 0.6 * v1 / max(t[i80[0]] - t[i20[0]], 0.05) if len(i20) and len(i80) else 1.0
+    x0 = np.log([accel0, 0.3, 1.0])
+
+    def cost(x: FloatArray) -> float:
+        accel, tau, integ = np.exp(x)
+        if not (0.05 < accel < 50 and tau < 10 and integ < 100):
+            return 1e9
+        model = simulate_speed((accel, tau, integ), t, cmd, t, float(speed[0]))
+        return float(np.mean((model - speed) ** 2))
+
+    best = nelder_mead(cost, x0, np.array([0.3, 0.7, 0.7]))
+    best = nelder_mead(cost, best, np.array([0.1, 0.3, 0.3]))
+    accel, tau, integ = (float(v) for v in np.exp(best))
+    log.debug(
+        "speed step at %.2f s: accel %.3f, tau %.3f, integrator %.3f", t_step, accel, tau, integ
+    )
+    return (accel, tau, integ), math.sqrt(cost(best))
+
+
+def fit_yaw(
+    a: dict[str, FloatArray], plan: Plan
+) -> tuple[tuple[float, float, float, float, float, float], float]:
+    sel = _window(a, *plan.yaw_window_s)
+    t, cmd, rate = a["t"][sel], a["cmd_yaw_rate"][sel], a["yaw_rate"][sel]
+    w = plan.yaw_rate_rad_s
+    t_step = _first_change(t, cmd, t[0])
+    after = t > t_step
+    moved = np.nonzero(after & (np.abs(rate) > 0.05 * w))[0]
+    dead0 = max(float(t[moved[0]] - t_step) - 0.01, 0.0) if len(moved) else 0.05
+    hold = (t > t_step + 4.0) & (t < t_step + 6.0)
+    gain0 = float(np.mean(rate[hold]) / w) if hold.any() else 1.0
+    early = (t > t_step + dead0 + 0.4) & (t < t_step + dead0 + 0.8)
+    g00 = float(np.mean(rate[early]) / w) if early.any() else gain0
+    slope = np.diff(rate) / np.maximum(np.diff(t), 1e-6)
+    slew0 = float(np.max(np.abs(slope))) if len(slope) else 2.0
+    x0 = np.array(
+        [math.log(dead0 + 0.01), math.log(slew0), math.log(0.05), gain0, g00, math.log(1.0)]
+    )
+
+    def params(x: FloatArray) -> tuple[float, float, float, float, float, float]:
+        return (
+            max(math.exp(x[0]) - 0.01, 0.0),
+            math.exp(x[1]),
+            math.exp(x[2]),
+            float(x[3]),
+            float(x[4]),
+            math.exp(x[5]),
+        )
+
+    def cost(x: FloatArray) -> float:
+        p = params(x)
+        if not (
+            p[0] < 2.0
+            and 0.01 < p[1] < 1e3
+            and p[2] < 5
+            and 0 < p[3] < 3
+            and 0 < p[4] < 3
+            and p[5] < 100
+        ):
+            return 1e9
+        return float(np.mean((simulate_yaw(p, t, cmd, t) - rate) ** 2))
+
+    best = nelder_mead(cost, x0, np.array([0.5, 0.3, 0.7, 0.05, 0.05, 0.7]))
+    best = nelder_mead(cost, best, np.array([0.2, 0.1, 0.3, 0.02, 0.02, 0.3]))
+    return params(best), math.sqrt(cost(best))
+
+
+def _second_differences(x: FloatArray) -> FloatArray:
+    return np.asarray(x[2:] - 2.0 * x[1:-1] + x[:-2], dtype=float)
+
+
+def _white_noise_std(d2: FloatArray) -> float:
+    """The standard deviation of white noise on a smooth signal, from its second
+    differences (which hold 6 sigma^2), robustly (median absolute deviation)."""
+    if len(d2) < 5:
+        return 0.0
+    mad = float(np.median(np.abs(d2 - np.median(d2))))
+    return 1.4826 * mad / math.sqrt(6.0)
+
+
+def estimate_errors(
+    a: dict[str, FloatArray], min_speed_m_s: float = 1.0
+) -> tuple[float, float, float, float]:
+    """(heading bias, heading noise, position noise, velocity noise) from the straight legs,
+    away from setpoint changes."""
+    t = a["t"]
+    changed = (np.abs(np.diff(a["cmd_speed"], prepend=a["cmd_speed"][0])) > 1e-9) | (
+        np.abs(np.diff(a["cmd_yaw_rate"], prepend=a["cmd_yaw_rate"][0])) > 1e-9
+    )
+    change_t = np.concatenate(([-1e9], t[changed]))
+    since = t - change_t[np.searchsorted(change_t, t, side="right") - 1]
+    ground = np.hypot(a["vx"], a["vy"])
+    straight = (np.abs(a["cmd_yaw_rate"]) < 1e-9) & (ground >= min_speed_m_s) & (since >= SETTLE_S)
+    if straight.sum() < 20:
+        raise ValueError("too few straight samples at speed to estimate the heading")
+    course = np.arctan2(a["vy"], a["vx"])
+    bias = float(np.mean(np.angle(np.exp(1j * (a["heading"] - course)))[straight]))
+    idx = np.nonzero(straight)[0]
+    runs = [r for r in np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1) if len(r) >= 10]
+
+    def noise(key: str) -> float:
+        parts = [
+            _second_differences(np.unwrap(a[key][r]) if key == "heading" else a[key][r])
+            for r in runs
+        ]
+        return _white_noise_std(np.concatenate(parts))
+
+    return (
+        bias,
+        noise("heading"),
+        0.5 * (noise("x") + noise("y")),
+        0.5 * (noise("vx") + noise("vy")),
+    )
+
+
+def fit(record: Record, plan: Plan) -> Identified:
+    """Fit every parameter from one run's record."""
+    a = record.arrays()
+    if len(a["t"]) < 100 or a["t"][-1] - a["t"][0] < plan.yaw_window_s[1]:
+        raise ValueError("the run ended before the plan did: nothing to fit")
+    (accel, tau_v, integ), rms_v = fit_speed(a, plan)
+    (dead, slew, tau_w, gain, g0, recover), rms_w = fit_yaw(a, plan)
+    bias, hdg_noise, pos_noise, vel_noise = estimate_errors(a)
+    return Identified(
+        accel,
+        tau_v,
+        integ,
+        dead,
+        slew,
+        tau_w,
+        gain,
+        g0,
+        recover,
+        bias,
+        hdg_noise,
+        pos_noise,
+        vel_noise,
+        rms_v,
+        rms_w,
+    )
+
+
+# -- the run ---------------------------------------------------------------------------------
+def identify_mission(plan: Plan, telemetry_rate_hz: float) -> mission_mod.Mission:
+    """The service's mission for an identification run: the plan's length, fail-safes that
+    end the run (no resuming half-way)."""
+    return mission_mod.from_dict(
+        {
+            "name": "identify",
+            "reference": {"segments": [{"duration_s": plan.duration_s, "speed_m_s": 1.0}]},
+            "sim": {"duration_s": plan.duration_s, "rate_hz": telemetry_rate_hz},
+            "service": {
+                "telemetry_rate_hz": telemetry_rate_hz,
+                "after_failsafe": "abort",
+                "after_restart": "abort",
+            },
+        },
+        "<identify>",
+    )
+
+
+class IdentifyService(GuidanceService):
+    """The service, with the plan in place of the law, and no tolerance for interruptions."""
+
+    def __init__(self, plan: Plan, endpoint: Endpoint, options: Options, rate_hz: float) -> None:
+        super().__init__(build(identify_mission(plan, rate_hz)), endpoint, options)
+        self.plan = plan
+        self.record = Record()
+
+    async def _engage(self) -> None:
+        """Refuse to move unless the pilot has armed the vehicle and selected GUIDED."""
+        assert self.profile is not None
+        tel = self.telemetry
+        waited = 0.0
+        while tel.custom_mode is None and waited < 3.0:  # the first heartbeat with a mode
+            await asyncio.sleep(0.05)
+            waited += 0.05 * self.opt.time_scale
+        if not (self.guided and tel.armed):
+            mode = self.profile.mode_name(tel.custom_mode) if tel.custom_mode is not None else "?"
+            raise ServiceError(
+                f"refusing to move: the vehicle is in {mode}"
+                f"{'' if tel.armed else ', disarmed'}; identify drives only a vehicle the pilot "
+                f"has armed and put in {self._guided_name} (it never does either itself)"
+            )
+        self.phase = "ready"
+
+    def _paused(self) -> None:
+        self.exit_reason = "the pilot left GUIDED or disarmed: identification aborted"
+        self.done.set()
+
+    def _guide(self, pose: Pose, t: float, dt: float, t_in: float) -> None:
+        v, w = self.plan.at(t)
+        self._setpoint(v, w)
+        self.record.add(pose, pose.t_s, v, w)
+        self.stats.steps += 1
+        self.mission_t = t
+        if t >= self.plan.duration_s:
+            self.exit_reason = "mission complete"
+            self.done.set()
