@@ -22,8 +22,8 @@ vehicle:
   estimate: {heading_bias_rad: 2*pi/180}
 guidance:
   law: vf
-  k: 1.0
-  c: 2*sqrt(1.0)
+  k: 1.5
+  c: 2*sqrt(1.5)
   centripetal: true
   feedforward: reference-acceleration
   nlgl: {l1_m: 15}

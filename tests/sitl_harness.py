@@ -152,3 +152,26 @@ guidance: {{k: 0.4, c: 2*sqrt(0.4)}}
 sim: {{rate_hz: 20, duration_s: 600}}
 service: {{telemetry_rate_hz: 20, status_period_s: 1{", " + service if service else ""}}}
 """
+
+
+def demo(name: str, *extra: str) -> dict[str, Any]:
+    """``vfmav demo configs/NAME.yaml --lockstep --json EXTRA...``: its metrics."""
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfmav.cli",
+            "demo",
+            str(ROOT / "configs" / f"{name}.yaml"),
+            "--lockstep",
+            "--json",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    out: dict[str, Any] = json.loads(r.stdout)
+    return out

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -24,6 +23,7 @@ from sitl_harness import (
     arm,
     circle_mission,
     connect,
+    demo,
     mav,
     recv,
     set_mode,
@@ -31,28 +31,6 @@ from sitl_harness import (
 )
 
 pytestmark = pytest.mark.e2e
-
-
-def demo(name: str, *extra: str) -> dict[str, Any]:
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vfmav.cli",
-            "demo",
-            str(config(name)),
-            "--lockstep",
-            "--json",
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    out: dict[str, Any] = json.loads(r.stdout)
-    return out
 
 
 def test_demo_path_following_over_mavlink() -> None:

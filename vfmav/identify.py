@@ -96,7 +96,7 @@ class Plan:
 
 @dataclass
 class Record:
-    """Telemetry and the setpoints sent, on autopilot time (s)."""
+    """Telemetry and the setpoints sent, on the plan's clock (autopilot time since it began)."""
 
     t: list[float] = field(default_factory=list)
     x: list[float] = field(default_factory=list)
@@ -105,6 +105,7 @@ class Record:
     vy: list[float] = field(default_factory=list)
     heading: list[float] = field(default_factory=list)
     yaw_rate: list[float] = field(default_factory=list)
+    t_attitude: list[float] = field(default_factory=list)
     cmd_speed: list[float] = field(default_factory=list)
     cmd_yaw_rate: list[float] = field(default_factory=list)
 
@@ -116,6 +117,8 @@ class Record:
         self.vy.append(pose.vy_m_s)
         self.heading.append(pose.heading_rad)
         self.yaw_rate.append(pose.yaw_rate_rad_s)
+        att = pose.attitude_t_s if pose.attitude_t_s is not None else pose.t_s
+        self.t_attitude.append(t + att - pose.t_s)
         self.cmd_speed.append(v_cmd)
         self.cmd_yaw_rate.append(w_cmd)
 
@@ -260,7 +263,8 @@ def simulate_yaw(
     car = Unicycle(
         Limits(), Lags(yaw_rate_tau_s=tau), InnerLoop(0.0, dead, slew, gain, g0, recover)
     )
-    grid = np.arange(t_s[0], t_s[-1] + GRID_S, GRID_S)
+    start = min(float(t_cmd[0]), float(t_s[0]))
+    grid = np.arange(start, t_s[-1] + GRID_S, GRID_S)
     delayed = _held(t_cmd, w_cmd, grid, dead)
     slewed = lagged = catch_up = 0.0
     out = np.empty(len(grid))
@@ -313,6 +317,7 @@ def fit_yaw(
 ) -> tuple[tuple[float, float, float, float, float, float], float]:
     sel = _window(a, *plan.yaw_window_s)
     t, cmd, rate = a["t"][sel], a["cmd_yaw_rate"][sel], a["yaw_rate"][sel]
+    t_rate = a["t_attitude"][sel]  # the yaw rate's own time (ATTITUDE), not the position's
     w = plan.yaw_rate_rad_s
     t_step = _first_change(t, cmd, t[0])
     after = t > t_step
@@ -349,7 +354,7 @@ def fit_yaw(
             and p[5] < 100
         ):
             return 1e9
-        return float(np.mean((simulate_yaw(p, t, cmd, t) - rate) ** 2))
+        return float(np.mean((simulate_yaw(p, t, cmd, t_rate) - rate) ** 2))
 
     best = nelder_mead(cost, x0, np.array([0.5, 0.3, 0.7, 0.05, 0.05, 0.7]))
     best = nelder_mead(cost, best, np.array([0.2, 0.1, 0.3, 0.02, 0.02, 0.3]))
@@ -482,7 +487,7 @@ class IdentifyService(GuidanceService):
     def _guide(self, pose: Pose, t: float, dt: float, t_in: float) -> None:
         v, w = self.plan.at(t)
         self._setpoint(v, w)
-        self.record.add(pose, pose.t_s, v, w)
+        self.record.add(pose, t, v, w)
         self.stats.steps += 1
         self.mission_t = t
         if t >= self.plan.duration_s:

@@ -151,14 +151,14 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "yaw_rate_max_rad_s": 1.2,  # ATC_TURN_MAX_G 0.6 g at 5 m/s
             "accel_max_m_s2": 1.0,  # ATC_ACCEL_MAX
         },
-        "lags": {"speed_tau_s": 0.65, "yaw_rate_tau_s": 0.04},
+        "lags": {"speed_tau_s": 0.65, "yaw_rate_tau_s": 0.01},
         "inner_loop": {
             "speed_integrator_s": 1.0,
             "yaw_dead_time_s": 0.1,
             "yaw_accel_max_rad_s2": math.radians(120.0),  # ATC_STR_ACC_MAX
             "yaw_gain": 0.975,
-            "yaw_initial_gain": 0.87,
-            "yaw_recover_s": 2.5,
+            "yaw_initial_gain": 0.85,
+            "yaw_recover_s": 6.0,
         },
         "estimate": {
             "heading_bias_rad": math.radians(1.0),

@@ -43,6 +43,8 @@ class Pose:
     vy_m_s: float
     yaw_rate_rad_s: float = 0.0
     """ATTITUDE.yawspeed (rad/s, + = turning right) with the heading."""
+    attitude_t_s: float | None = None
+    """The autopilot time of the ATTITUDE the heading and yaw rate come from."""
 
     @property
     def speed_m_s(self) -> float:
@@ -212,6 +214,7 @@ class Telemetry:
             float(msg.vx),
             float(msg.vy),
             self._attitude[2],
+            self._attitude[0],
         )
         self.counters.poses += 1
         return self.pose

@@ -1,0 +1,216 @@
+"""The inner-loop vehicle model and its ``ardupilot-rover`` preset, figure by figure against
+what ArduPilot Rover was measured to do (REAL-AUTOPILOT.md in the project's brief; the README's
+"the ardupilot-rover preset" table), and the law's answers to it: course over ground and the
+speed channel's anti-windup."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from conftest import run
+
+from vfmav import guidance, mission
+from vfmav.model import Estimate, Unicycle, UnicycleState, measure
+
+DT = 0.005
+Trace = npt.NDArray[np.float64]
+
+
+def preset(**vehicle: object) -> mission.Mission:
+    return mission.from_dict(
+        {
+            "reference": {"segments": [{"duration_s": 1}]},
+            "vehicle": {"preset": "ardupilot-rover", **vehicle},
+        }
+    )
+
+
+ROVER = guidance.build_vehicle(preset())
+
+
+def drive(
+    car: Unicycle, s: UnicycleState, speed: float, yaw_rate: float, seconds: float
+) -> tuple[UnicycleState, Trace, Trace, Trace]:
+    """Hold one setpoint; return the end state and (t since the change, speed, yaw rate)."""
+    t, v, w = [], [], []
+    for i in range(round(seconds / DT)):
+        s = car.step(s, speed, yaw_rate, DT)
+        t.append((i + 1) * DT)
+        v.append(s.speed_m_s)
+        w.append(s.yaw_rate_rad_s)
+    return s, np.array(t), np.array(v), np.array(w)
+
+
+def first(t: Trace, cond: npt.NDArray[np.bool_]) -> float:
+    assert cond.any()
+    return float(t[np.argmax(cond)])
+
+
+def cruising_turn() -> tuple[UnicycleState, float]:
+    """At 3 m/s, in a long steady turn at +0.2 rad/s; returns the state and its yaw rate."""
+    s = UnicycleState(0.0, 0.0, 0.0, 3.0)
+    s, _, _, w = drive(ROVER, s, 3.0, 0.2, 40.0)
+    return s, float(w[-1])
+
+
+def test_yaw_rate_starts_to_move_100_to_120_ms_after_a_new_setpoint() -> None:
+    s = UnicycleState(0.0, 0.0, 0.0, 3.0)
+    _, t, _, w = drive(ROVER, s, 3.0, 0.2, 1.0)
+    assert 0.100 <= first(t, np.abs(w) > 0.01 * 0.2) <= 0.120
+
+
+def test_a_reversal_crosses_zero_near_200_ms_and_reaches_80_percent_near_280_ms() -> None:
+    s, w0 = cruising_turn()
+    _, t, _, w = drive(ROVER, s, 3.0, -0.2, 1.0)
+    w_end = -0.2 * 0.975
+    assert 0.18 <= first(t, w < 0.0) <= 0.23
+    assert 0.25 <= first(t, w < w0 + 0.8 * (w_end - w0)) <= 0.31
+
+
+def test_steady_turns_run_2_to_3_percent_short() -> None:
+    _, w = cruising_turn()
+    assert 0.02 <= 1.0 - w / 0.2 <= 0.03
+
+
+def test_after_a_curvature_step_the_rate_runs_10_to_15_percent_short_for_seconds() -> None:
+    s = UnicycleState(0.0, 0.0, 0.0, 3.0)
+    _, t, _, w = drive(ROVER, s, 3.0, 0.2, 10.0)
+    window = (t >= 0.5) & (t <= 3.0)
+    shortfall = 1.0 - w[window] / 0.2
+    assert shortfall.min() >= 0.10 and shortfall.max() <= 0.15
+    assert 1.0 - w[-1] / 0.2 < 0.06  # and then the integrator catches up
+
+
+def test_whole_chain_lag_in_tracking_is_120_to_240_ms() -> None:
+    # a smooth yaw-rate command (as guidance sends): the lag that best lines the response up
+    s = UnicycleState(0.0, 0.0, 0.0, 3.0)
+    cmd, out = [], []
+    for i in range(round(40.0 / DT)):
+        c = 0.1 * math.sin(2.0 * math.pi * i * DT / 5.0)
+        s = ROVER.step(s, 3.0, c, DT)
+        cmd.append(c)
+        out.append(s.yaw_rate_rad_s)
+    c_arr, o_arr = np.array(cmd)[2000:], np.array(out)[2000:]
+    lags = np.arange(0, 100)  # 0..0.5 s
+    scores = [float(np.dot(c_arr[: len(c_arr) - k], o_arr[k:])) for k in lags]
+    lag_s = float(lags[int(np.argmax(scores))] * DT)
+    assert 0.12 <= lag_s <= 0.24
+
+
+def test_speed_ramps_at_1_m_s2_overshoots_8_to_15_percent_and_settles_in_about_6_s() -> None:
+    s = UnicycleState(0.0, 0.0, 0.0, 0.0)
+    _, t, v, _ = drive(ROVER, s, 3.0, 0.0, 15.0)
+    assert 2.7 <= first(t, v >= 2.9) <= 3.3  # 0 -> 3 m/s in about 3 s
+    assert 1.08 <= v.max() / 3.0 <= 1.15  # 3 -> 3.44 m/s measured
+    outside = np.nonzero(np.abs(v - 3.0) > 0.02 * 3.0)[0]
+    assert 5.0 <= t[outside[-1]] <= 7.0
+    _, _, v5, _ = drive(ROVER, UnicycleState(0.0, 0.0, 0.0, 0.0), 5.0, 0.0, 15.0)
+    assert 5.3 <= v5.max() <= 5.5  # 5 -> 5.4 m/s measured
+
+
+def test_guided_speed_is_capped_by_wp_speed() -> None:
+    _, _, v, _ = drive(ROVER, UnicycleState(0.0, 0.0, 0.0, 0.0), 8.0, 0.0, 20.0)
+    assert v[-1] == pytest.approx(5.0, abs=0.01)
+
+
+def test_the_ideal_preset_obeys_at_once() -> None:
+    car = guidance.build_vehicle(
+        mission.from_dict({"reference": {"segments": [{"duration_s": 1}]}})
+    )
+    s = car.step(UnicycleState(0.0, 0.0, 0.0, 0.0), 3.0, 0.2, 0.04)
+    assert (s.speed_m_s, s.yaw_rate_rad_s) == (3.0, 0.2)
+
+
+def test_fields_given_override_the_preset() -> None:
+    m = preset(inner_loop={"yaw_dead_time_s": 0.3}, limits={"speed_max_m_s": 7})
+    assert m.vehicle.inner_loop.yaw_dead_time_s == 0.3
+    assert m.vehicle.inner_loop.yaw_gain == 0.975  # the rest of the block stays the preset's
+    assert m.vehicle.limits.speed_max_m_s == 7 and m.vehicle.limits.accel_max_m_s2 == 1.0
+
+
+def test_heading_bias_shows_in_the_reported_heading_not_in_the_velocity() -> None:
+    s = UnicycleState(0.0, 0.0, 0.3, 4.0)
+    m = measure(s, Estimate(heading_bias_rad=math.radians(2.0)))
+    assert m.heading_rad == pytest.approx(0.3 + math.radians(2.0))
+    assert math.atan2(m.vy_m_s, m.vx_m_s) == pytest.approx(0.3)
+
+
+STRAIGHT = (
+    "reference.segments=[{duration_s: 60, speed_m_s: 5, yaw_rate_rad_s: 0}]",
+    "vehicle.start.speed_m_s=5",
+    "vehicle.estimate.heading_bias_rad=1*pi/180",
+    "sim.duration_s=50",  # the path is 300 m: it ends (and brakes) after that
+)
+
+
+@pytest.mark.parametrize("k", [0.1, 0.4])
+def test_the_paper_form_turns_a_heading_bias_into_0_55_m_per_degree_at_k_0_1(k: float) -> None:
+    # the drag sees the velocity rotated by the bias: c v beta = k e, e = 2 v beta / sqrt(k)
+    over = (*STRAIGHT, f"guidance.k={k}", f"guidance.c=2*sqrt({k})", "guidance.form=paper")
+    r = run("rover_path_following", *over, "vehicle.preset=ideal")
+    offset = abs(float(r.log.column("cross_track_m")[-1]))
+    assert offset == pytest.approx(0.55 * math.sqrt(0.1 / k), rel=0.05)
+
+
+def test_course_over_ground_removes_the_heading_bias() -> None:
+    over = (*STRAIGHT, "guidance.k=0.1", "guidance.c=2*sqrt(0.1)")
+    r = run("rover_path_following", *over, "vehicle.preset=ideal")
+    assert abs(float(r.log.column("cross_track_m")[-1])) < 0.01
+
+
+def test_below_the_course_speed_the_reported_heading_is_used() -> None:
+    g = guidance.Guidance(guidance.build(mission.load(config_path("rover_path_following"))))
+    slow = guidance.reported_state(0.0, 0.0, 0.5, 0.5 * math.cos(0.2), 0.5 * math.sin(0.2))
+    fast = guidance.reported_state(0.0, 0.0, 0.5, 3.0 * math.cos(0.2), 3.0 * math.sin(0.2))
+    assert g.over_ground(slow).heading_rad == pytest.approx(0.5)
+    assert g.over_ground(fast).heading_rad == pytest.approx(0.2)
+    assert g.over_ground(fast).speed_m_s == pytest.approx(3.0)
+
+
+def config_path(name: str) -> str:
+    from conftest import config
+
+    return str(config(name))
+
+
+def caught_up(band: float) -> dict[str, float]:
+    """rover_curve (start at rest, 25 m off) with the law told the speed cap is 8 m/s while the
+    vehicle holds 5.8 (a lower WP_SPEED than the mission knows): what the speed state does."""
+    m = mission.load(
+        config_path("rover_curve"),
+        ["vehicle.limits.speed_max_m_s=8", f"guidance.speed_band_m_s={band}"],
+    )
+    sc = guidance.build(m)
+    g = guidance.Guidance(sc)
+    car = dataclasses.replace(
+        sc.vehicle, limits=dataclasses.replace(sc.vehicle.limits, speed_max_m_s=5.8)
+    )
+    rng = np.random.default_rng(3)
+    s = sc.start
+    state_over, err_late, state_max = 0.0, 0.0, 0.0
+    for n in range(round(60.0 / sc.dt_s)):
+        t = n * sc.dt_s
+        me = measure(s, sc.estimate, tuple(rng.standard_normal(5).tolist()))
+        seen = guidance.reported_state(me.x_m, me.y_m, me.heading_rad, me.vx_m_s, me.vy_m_s)
+        step = g.step(t, seen)
+        v_state = step.command.speed_state_m_s
+        assert v_state is not None
+        state_over = max(state_over, v_state - g.over_ground(seen).speed_m_s)
+        state_max = max(state_max, v_state)
+        if t > 25.0:
+            err_late = max(err_late, step.tracking_error_m)
+        s = car.step(s, step.command.speed_m_s, step.command.yaw_rate_rad_s, sc.dt_s)
+    return {"over": state_over, "late_error": err_late, "state_max": state_max}
+
+
+def test_the_speed_state_cannot_wind_up_against_a_cap_it_does_not_know() -> None:
+    held = caught_up(0.5)
+    free = caught_up(100.0)  # no anti-windup: v_c += dT Ff alone
+    assert held["over"] <= 0.5 + 1e-9  # never more than the band above the measured speed
+    assert free["state_max"] == pytest.approx(8.0)  # rode the cap it was told
+    assert held["state_max"] < 7.0  # the vehicle's own speed (5.8 and its overshoot) + the band
+    assert held["late_error"] < 0.2 < free["late_error"]  # and unwinding cost an overshoot

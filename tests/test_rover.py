@@ -1,0 +1,177 @@
+"""Guidance through the ardupilot-rover inner loops, end to end (the real SITL, sockets,
+pymavlink): the rover missions, the speed channel against a raised cap, and ``vfmav identify``
+recovering the preset it is run against."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from sitl_harness import GUIDED, ROOT, arm, connect, demo, set_mode, sitl, world_file
+
+from vfmav import guidance, mission
+
+pytestmark = pytest.mark.e2e
+
+
+def test_rover_path_following_meets_0_3_m_peak_and_0_1_m_rms_with_a_2_degree_bias() -> None:
+    m = mission.load(ROOT / "configs" / "rover_path_following.yaml")
+    assert m.vehicle.preset == "ardupilot-rover"
+    assert m.vehicle.estimate.heading_bias_rad == pytest.approx(np.radians(2.0))
+    vf = demo("rover_path_following")
+    assert vf["max_cross_track_m"] <= 0.3 and vf["rms_cross_track_m"] <= 0.1
+    others = {
+        "paper form": demo("rover_path_following", "--set", "guidance.form=paper"),
+        "nlgl 15": demo("rover_path_following", "--law", "nlgl"),
+        "nlgl 30": demo("rover_path_following", "--law", "nlgl", "--set", "guidance.nlgl.l1_m=30"),
+    }
+    for name, o in others.items():
+        assert o["max_cross_track_m"] > vf["max_cross_track_m"], name
+        assert o["rms_cross_track_m"] > vf["rms_cross_track_m"], name
+
+
+def speeds(out: Path, name: str) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+    with (out / f"{name}_vf.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return (
+        np.array([float(r["t_s"]) for r in rows]),
+        np.array([float(r["speed_m_s"]) for r in rows]),
+    )
+
+
+@pytest.mark.parametrize("cap", [6.0, 8.0])
+def test_speed_holds_v_r_within_0_3_m_s_whatever_the_cap(tmp_path: Path, cap: float) -> None:
+    demo(
+        "rover_path_following",
+        "--out",
+        str(tmp_path),
+        "--set",
+        f"vehicle.limits.speed_max_m_s={cap}",
+    )
+    t, v = speeds(tmp_path, "rover_path_following")
+    steady = (t >= 10.0) & (t <= 85.0)  # after the start, before the brake at the path's end
+    assert steady.sum() > 1000
+    assert np.max(np.abs(v[steady] - 5.0)) <= 0.3
+    assert v.max() < 5.3  # a higher cap is not ridden
+
+
+def test_rover_curve_catches_up_from_rest_and_settles() -> None:
+    m = demo("rover_curve")
+    assert m["final_tracking_error_m"] < 0.2
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 30.0
+
+
+def test_rover_obstacle_is_passed_seen_only_through_the_sensors() -> None:
+    m = demo("rover_obstacle")
+    assert m["collisions"] == 0
+    assert m["min_obstacle_clearance_m"] >= 3.0
+    assert m["final_tracking_error_m"] < 0.2
+
+
+# -- vfmav identify ------------------------------------------------------------------------
+def identify(conn: str, *extra: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "vfmav.cli", "identify", "--connect", conn, *extra],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+
+
+def preset_values() -> dict[str, float]:
+    v = mission.from_dict(
+        {"reference": {"segments": [{"duration_s": 1}]}, "vehicle": {"preset": "ardupilot-rover"}}
+    ).vehicle
+    values = {
+        "accel_max_m_s2": v.limits.accel_max_m_s2,
+        "speed_tau_s": v.lags.speed_tau_s,
+        "yaw_rate_tau_s": v.lags.yaw_rate_tau_s,
+    }
+    for block in (v.inner_loop, v.estimate):
+        for name, value in block.__dict__.items():
+            values[name] = value
+    return values
+
+
+def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Path) -> None:
+    world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover}\nsitl: {seed: 5}\n")
+    with sitl("--world", str(world), "--lockstep") as s:
+        pilot = connect(s.tcp(), source_system=250)
+        assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0
+        r = identify(s.tcp(), "--json")
+        pilot.close()
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = json.loads(r.stdout)
+    want = preset_values()
+    assert set(want) <= set(got)
+    for name, value in want.items():
+        assert got[name] == pytest.approx(value, rel=0.2), name
+
+
+def test_identify_prints_a_vehicle_block_a_mission_accepts(tmp_path: Path) -> None:
+    world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover}\n")
+    with sitl("--world", str(world), "--lockstep") as s:
+        pilot = connect(s.tcp(), source_system=250)
+        assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0
+        r = identify(s.tcp())
+        pilot.close()
+    assert r.returncode == 0, r.stderr[-3000:]
+    base = (ROOT / "configs" / "rover_path_following.yaml").read_text()
+    base = base.split("\nvehicle:")[0] + "\n" + "guidance: {k: 1.5, c: 2*sqrt(1.5)}\n"
+    pasted = tmp_path / "pasted.yaml"
+    pasted.write_text(base + r.stdout)
+    m = mission.load(pasted)
+    assert m.vehicle.inner_loop.yaw_dead_time_s == pytest.approx(0.1, rel=0.2)
+    guidance.build(m)  # and it builds
+
+
+def test_identify_refuses_to_move_a_vehicle_the_pilot_has_not_put_in_guided(
+    tmp_path: Path,
+) -> None:
+    quiet = "estimate: {position_noise_m: 0, velocity_noise_m_s: 0}"
+    world = world_file(tmp_path, f"vehicle: {{preset: ardupilot-rover, {quiet}}}\n")
+    with sitl("--world", str(world)) as s:
+        pilot = connect(s.tcp(), source_system=250)
+        r = identify(s.tcp())
+        p = pilot.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        hb = pilot.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        pilot.close()
+    assert r.returncode == 1
+    assert "refusing to move" in r.stderr and "GUIDED" in r.stderr
+    assert r.stdout == ""
+    assert p is not None and abs(p.vx) + abs(p.vy) == 0.0
+    assert hb is not None and hb.custom_mode != GUIDED  # it asked for nothing
+
+
+def test_identify_stops_and_prints_nothing_when_the_pilot_leaves_guided(tmp_path: Path) -> None:
+    world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover}\n")
+    with sitl("--world", str(world), "--speedup", "4") as s:
+        pilot = connect(s.tcp(), source_system=250)
+        assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vfmav.cli", "identify", "--connect", s.tcp()],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        moving = None
+        for _ in range(400):
+            p = pilot.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+            if p is not None and abs(p.vx) + abs(p.vy) > 1.0:
+                moving = p
+                break
+        assert moving is not None, "identify never moved the vehicle"
+        assert set_mode(pilot, 4) == 0  # HOLD
+        out, err = proc.communicate(timeout=60)
+        pilot.close()
+    assert proc.returncode == 3
+    assert "left GUIDED" in err and "no result" in err
+    assert out == ""
