@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench soak faults clean
+.PHONY: venv test lint demo bench soak faults rover clean
 
 venv: $(STAMP)
 
@@ -32,6 +32,9 @@ soak: venv
 
 faults: venv
 	$(BIN)/python benchmarks/faults_table.py
+
+rover: venv
+	$(BIN)/python benchmarks/rover_table.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -86,12 +86,14 @@ def test_after_a_curvature_step_the_rate_runs_10_to_15_percent_short_for_seconds
 
 
 def test_whole_chain_lag_in_tracking_is_120_to_240_ms() -> None:
-    # a smooth yaw-rate command (as guidance sends): the lag that best lines the response up
+    # a smooth yaw-rate wave sent at 25 Hz (as in the measurement): the lag that best lines
+    # the response up with the wave
     s = UnicycleState(0.0, 0.0, 0.0, 3.0)
     cmd, out = [], []
     for i in range(round(40.0 / DT)):
         c = 0.1 * math.sin(2.0 * math.pi * i * DT / 5.0)
-        s = ROVER.step(s, 3.0, c, DT)
+        sent = 0.1 * math.sin(2.0 * math.pi * (i // 8) * 8 * DT / 5.0)  # held for 40 ms
+        s = ROVER.step(s, 3.0, sent, DT)
         cmd.append(c)
         out.append(s.yaw_rate_rad_s)
     c_arr, o_arr = np.array(cmd)[2000:], np.array(out)[2000:]

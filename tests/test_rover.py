@@ -175,3 +175,25 @@ def test_identify_stops_and_prints_nothing_when_the_pilot_leaves_guided(tmp_path
     assert proc.returncode == 3
     assert "left GUIDED" in err and "no result" in err
     assert out == ""
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (("--connect", "bogus:1"), "--connect"),
+        (("--connect", "tcp:127.0.0.1:9", "--speed-low", "3", "--speed-high", "2"), "--speed-high"),
+        (("--connect", "tcp:127.0.0.1:9", "--yaw-rate", "0"), "--yaw-rate"),
+        (("--connect", "tcp:127.0.0.1:9", "--rate", "5"), "--rate"),
+    ],
+)
+def test_identify_bad_arguments_are_one_line_exit_2(args: tuple[str, ...], words: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "vfmav.cli", "identify", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().count("\n") == 0 and words in r.stderr
+    assert r.stdout == ""
