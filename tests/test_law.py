@@ -168,3 +168,66 @@ def test_feedforward_forms_on_the_curve_scenario() -> None:
     # ~0.6 m; the reference's acceleration keeps the error dynamics linear (no overshoot)
     assert paper.metrics["overshoot_m"] > 0.3
     assert accel.metrics["overshoot_m"] < 0.1
+
+
+# -- the autopilot form --------------------------------------------------------------------
+AUTOPILOT = VFGains(k=0.4, c=2 * math.sqrt(0.4), form="autopilot", speed_lead_s=0.5)
+
+
+def test_autopilot_speed_channel_leads_by_tau_ff_and_holds_its_state_in_the_band() -> None:
+    # the reference 30 m ahead: a large forward force
+    state = VehicleState(0.0, 0.0, 0.0, 3.0)
+    ref = ReferencePoint(30.0, 0.0, 0.0, 3.0, 0.0)
+    cmd = guide(state, ref, AUTOPILOT, 0.04, NO_LIMITS, speed_state_m_s=3.2)
+    ff = cmd.force_forward
+    assert ff == pytest.approx(0.4 * 30.0)
+    assert cmd.speed_state_m_s == pytest.approx(3.0 + 0.5)  # 3.2 + 0.04 Ff, held to v + band
+    assert cmd.raw_speed_m_s == pytest.approx(3.5 + 0.5 * ff)
+    paper = guide(state, ref, VFGains(k=0.4, c=2 * math.sqrt(0.4)), 0.04, NO_LIMITS)
+    assert paper.raw_speed_m_s == pytest.approx(3.0 + 0.04 * ff) and paper.speed_state_m_s is None
+
+
+def test_autopilot_speed_state_stays_inside_the_speed_limits() -> None:
+    state = VehicleState(0.0, 0.0, 0.0, 4.9)
+    ref = ReferencePoint(30.0, 0.0, 0.0, 5.0, 0.0)
+    cmd = guide(state, ref, AUTOPILOT, 0.04, Limits(0.0, 5.0), speed_state_m_s=5.0)
+    assert cmd.speed_state_m_s == pytest.approx(5.0)
+
+
+def test_the_paper_form_ignores_the_course_and_the_autopilot_form_uses_it() -> None:
+    # heading north, but moving north-east: the drag sees the velocity's direction
+    state = VehicleState(0.0, 0.0, 0.0, 10.0, course_rad=math.pi / 4, ground_speed_m_s=10.0)
+    ref = ReferencePoint(0.0, 0.0, 0.0, 10.0, 0.0)
+    paper = guide(state, ref, VFGains(k=0.1, c=1.0), 0.02, NO_LIMITS)
+    auto = guide(state, ref, VFGains(k=0.1, c=1.0, form="autopilot"), 0.02, NO_LIMITS)
+    assert paper.drag == pytest.approx((0.0, 0.0))
+    assert auto.drag[1] == pytest.approx(-10.0 * math.sin(math.pi / 4))
+
+
+def test_predict_follows_the_arc() -> None:
+    from vfmav.law import predict
+
+    straight = predict(VehicleState(0.0, 0.0, math.pi / 2, 4.0), 0.0, 0.5)
+    assert (straight.x_m, straight.y_m) == pytest.approx((0.0, 2.0))
+    # half a right turn of radius 5 from north: 2 r east, heading south
+    half = predict(VehicleState(0.0, 0.0, 0.0, 5.0), 1.0, math.pi)
+    assert (half.x_m, half.y_m) == pytest.approx((0.0, 10.0), abs=1e-9)
+    assert abs(half.heading_rad) == pytest.approx(math.pi)
+
+
+def test_the_yaw_lead_uses_the_mean_of_the_commands_still_in_flight() -> None:
+    from vfmav import guidance, mission
+
+    g = guidance.Guidance(
+        guidance.build(
+            mission.from_dict(
+                {
+                    "reference": {"segments": [{"duration_s": 10, "speed_m_s": 5}]},
+                    "guidance": {"yaw_lead_s": 0.2},
+                }
+            )
+        )
+    )
+    g.sent.extend([(0.0, 1.0), (0.9, 0.0), (1.0, 0.3)])
+    # over (0.9, 1.1]: 0.0 for 0.1 s, 0.3 for 0.1 s
+    assert g._in_flight_yaw_rate(1.1, 0.2) == pytest.approx(0.15)

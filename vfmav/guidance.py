@@ -7,6 +7,7 @@ keeping the only state a step needs between calls (the path cursor). Pure: no cl
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -171,8 +172,8 @@ def reported_state(
 
 @dataclass(frozen=True, slots=True)
 class Step:
-    """One guidance step: the command, the reference used, and the errors (from the measured
-    position, not the lead's prediction)."""
+    """One guidance step: the command, and the reference and errors of the measured position
+    (the yaw lead steers from a predicted one; see :meth:`Guidance.step`)."""
 
     command: law.Command
     reference: law.ReferencePoint
@@ -187,19 +188,37 @@ class Guidance:
         self.scenario = scenario
         self.law = law_name or scenario.mission.guidance.law
         self.cursor = scenario.path.cursor()
+        self.lead_cursor = scenario.path.cursor()  # for the yaw lead's predicted position
         g = scenario.mission.guidance
         self._nlgl = NLGLParams(g.nlgl.l1_m)
         self._pp = PurePursuitParams(g.pure_pursuit.lookahead_m)
         self.limits = scenario.vehicle.limits
         self.previous_speed_m_s: float | None = None  # for the acceleration limit
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
-        self.previous_yaw_rate_rad_s: float | None = None  # for the yaw lead
+        self.previous_yaw_rate_rad_s: float | None = None
+        self.sent: collections.deque[tuple[float, float]] = collections.deque()
+        """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
 
     def reset(self) -> None:
         """Forget the last command (after a pause, the limits start from the measured speed)."""
         self.previous_speed_m_s = None
         self.speed_state_m_s = None
         self.previous_yaw_rate_rad_s = None
+        self.sent.clear()
+
+    def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
+        """The mean of the yaw rates sent over the last ``lead_s`` (each held until the next):
+        what a loop ``lead_s`` late will turn by before the next command acts (a Smith
+        predictor's view of the dead time)."""
+        start = t_s - lead_s
+        total = 0.0
+        sent = list(self.sent)
+        for i, (t_i, w_i) in enumerate(sent):
+            t_end = sent[i + 1][0] if i + 1 < len(sent) else t_s
+            total += w_i * max(0.0, t_end - max(t_i, start))
+        covered = t_s - max(start, sent[0][0])
+        # before the first command the vehicle was doing the first one's rate, near enough
+        return (total + sent[0][1] * (lead_s - covered)) / lead_s
 
     def over_ground(self, state: law.VehicleState) -> law.VehicleState:
         """The state the law works on: in the autopilot form, the velocity's direction and size
@@ -228,27 +247,27 @@ class Guidance:
         sc = self.scenario
         g = sc.mission.guidance
         dt = sc.dt_s if dt_s is None else dt_s
-        measured = state = self.over_ground(state)
-        lead = 0.0
-        if (
-            self.law == "vf"
-            and g.form == "autopilot"
-            and self.previous_yaw_rate_rad_s is not None
-            and g.yaw_lead_s > 0.0
-        ):
-            # the yaw-rate loop acts a dead time and a lag late: steer the vehicle from where
-            # it will be by then, on the arc the last command describes
-            lead = g.yaw_lead_s
-            state = law.predict(state, self.previous_yaw_rate_rad_s, lead)
-        match = self.cursor.closest(state.x_m, state.y_m)
+        state = self.over_ground(state)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
         traj = sc.trajectory
-        ref = traj.sample(t_s + lead) if traj is not None else match.reference()
+        match = self.cursor.closest(state.x_m, state.y_m)
+        ref = traj.sample(t_s) if traj is not None else match.reference()
+        law_state, law_ref = state, ref
+        if self.law == "vf" and g.form == "autopilot" and self.sent and g.yaw_lead_s > 0.0:
+            # the yaw-rate loop acts a dead time and a lag late: steer the vehicle from where
+            # it will be by then, on the arc the last command describes, toward the reference
+            # of then
+            lead = g.yaw_lead_s
+            law_state = law.predict(state, self._in_flight_yaw_rate(t_s, lead), lead)
+            if traj is not None:
+                law_ref = traj.sample(t_s + lead)
+            else:
+                law_ref = self.lead_cursor.closest(law_state.x_m, law_state.y_m).reference()
         prev = self.previous_speed_m_s
         if self.law == "vf":
             cmd = law.guide(
-                state,
-                ref,
+                law_state,
+                law_ref,
                 sc.gains,
                 dt,
                 self.limits,
@@ -264,9 +283,9 @@ class Guidance:
             cmd = pure_pursuit(state, sc.path, match, self._pp, dt, self.limits, prev)
         self.previous_speed_m_s = cmd.speed_m_s
         self.previous_yaw_rate_rad_s = cmd.yaw_rate_rad_s
-        if lead:
-            ref_now = sc.trajectory.sample(t_s) if sc.trajectory is not None else ref
-            err = math.hypot(ref_now.x_m - measured.x_m, ref_now.y_m - measured.y_m)
-        else:
-            err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
+        if g.yaw_lead_s > 0.0:
+            self.sent.append((t_s, cmd.yaw_rate_rad_s))
+            while len(self.sent) > 1 and self.sent[1][0] <= t_s - g.yaw_lead_s:
+                self.sent.popleft()
+        err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
         return Step(cmd, ref, match, err)
