@@ -255,7 +255,7 @@ class Guidance:
         law_state, law_ref = state, ref
         if self.law == "vf" and g.form == "autopilot" and self.sent and g.yaw_lead_s > 0.0:
             # the yaw-rate loop acts a dead time and a lag late: steer the vehicle from where
-            # it will be by then, on the arc the last command describes, toward the reference
+            # it will be by then, on the arc of the yaw rates still in flight, toward the reference
             # of then
             lead = g.yaw_lead_s
             law_state = law.predict(state, self._in_flight_yaw_rate(t_s, lead), lead)

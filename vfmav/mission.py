@@ -201,7 +201,7 @@ class GuidanceSpec:
 
     speed_lead_s: the speed loop's lag the speed setpoint leads by (s); speed_band_m_s: how far
     the internal speed state may run from the measured speed (anti-windup, m/s); yaw_lead_s:
-    how far ahead (s) the law looks, along the arc the last command describes, for the
+    how far ahead (s) the law looks, along the arc of the yaw rates still in flight, for the
     yaw-rate loop's dead time and lag; turn_time_s: at low speed, the least time the law takes
     to turn the heading toward the force (see :class:`vfmav.law.VFGains`)."""
 
