@@ -216,3 +216,19 @@ def test_the_speed_state_cannot_wind_up_against_a_cap_it_does_not_know() -> None
     assert free["state_max"] == pytest.approx(8.0)  # rode the cap it was told
     assert held["state_max"] < 7.0  # the vehicle's own speed (5.8 and its overshoot) + the band
     assert held["late_error"] < 0.2 < free["late_error"]  # and unwinding cost an overshoot
+
+
+@pytest.mark.parametrize(("turn_time", "largest_jump"), [("0", 0.5), ("0.6", 0.3)])
+def test_at_a_standstill_the_turn_time_keeps_the_yaw_command_from_slamming(
+    turn_time: str, largest_jump: float
+) -> None:
+    # rover_curve starts at rest facing across the reference; with the paper's one-period
+    # guard the command jumps toward its limits, with turn_time_s it turns smoothly
+    r = run("rover_curve", f"guidance.turn_time_s={turn_time}")
+    t = r.log.column("t_s")
+    w = r.log.column("cmd_yaw_rate_rad_s")[t < 6.0]
+    jump = float(np.max(np.abs(np.diff(w))))
+    if turn_time == "0":
+        assert jump > largest_jump
+    else:
+        assert jump < largest_jump
