@@ -195,7 +195,6 @@ class Guidance:
         self.limits = scenario.vehicle.limits
         self.previous_speed_m_s: float | None = None  # for the acceleration limit
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
-        self.previous_yaw_rate_rad_s: float | None = None
         self.sent: collections.deque[tuple[float, float]] = collections.deque()
         """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
 
@@ -203,7 +202,6 @@ class Guidance:
         """Forget the last command (after a pause, the limits start from the measured speed)."""
         self.previous_speed_m_s = None
         self.speed_state_m_s = None
-        self.previous_yaw_rate_rad_s = None
         self.sent.clear()
 
     def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
@@ -282,7 +280,6 @@ class Guidance:
         else:
             cmd = pure_pursuit(state, sc.path, match, self._pp, dt, self.limits, prev)
         self.previous_speed_m_s = cmd.speed_m_s
-        self.previous_yaw_rate_rad_s = cmd.yaw_rate_rad_s
         if g.yaw_lead_s > 0.0:
             self.sent.append((t_s, cmd.yaw_rate_rad_s))
             while len(self.sent) > 1 and self.sent[1][0] <= t_s - g.yaw_lead_s:

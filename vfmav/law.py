@@ -87,8 +87,9 @@ class VFGains:
     ``autopilot`` (the speed channel above, with speed_lead_s and speed_band_m_s).
     turn_time_s: in the autopilot form, the least time over which the force's lateral part is
     turned into heading at low speed (the ``|F| dT`` of the guard below becomes
-    ``|F| max(dT, turn_time_s)``): a yaw-rate loop with dead time and slew cannot turn a
-    stopped vehicle by the whole heading error in one period without limit-cycling.
+    ``|F| max(dT, turn_time_s)``): a yaw-rate loop with dead time and slew cannot follow a
+    command that asks for the whole heading error in one period, and the command then jumps
+    toward its limits step after step.
     """
 
     k: float = 0.1
