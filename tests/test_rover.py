@@ -8,6 +8,7 @@ import csv
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -139,12 +140,13 @@ def test_identify_refuses_to_move_a_vehicle_the_pilot_has_not_put_in_guided(
     world = world_file(tmp_path, f"vehicle: {{preset: ardupilot-rover, {quiet}}}\n")
     with sitl("--world", str(world)) as s:
         pilot = connect(s.tcp(), source_system=250)
-        r = identify(s.tcp())
+        r = identify(s.tcp(), "--wait", "2")
         p = pilot.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
         hb = pilot.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
         pilot.close()
     assert r.returncode == 1
     assert "refusing to move" in r.stderr and "GUIDED" in r.stderr
+    assert "waiting up to 2 s for the pilot" in r.stderr
     assert r.stdout == ""
     assert p is not None and abs(p.vx) + abs(p.vy) == 0.0
     assert hb is not None and hb.custom_mode != GUIDED  # it asked for nothing
@@ -184,6 +186,7 @@ def test_identify_stops_and_prints_nothing_when_the_pilot_leaves_guided(tmp_path
         (("--connect", "tcp:127.0.0.1:9", "--speed-low", "3", "--speed-high", "2"), "--speed-high"),
         (("--connect", "tcp:127.0.0.1:9", "--yaw-rate", "0"), "--yaw-rate"),
         (("--connect", "tcp:127.0.0.1:9", "--rate", "5"), "--rate"),
+        (("--connect", "tcp:127.0.0.1:9", "--wait", "-1"), "--wait"),
     ],
 )
 def test_identify_bad_arguments_are_one_line_exit_2(args: tuple[str, ...], words: str) -> None:
@@ -197,3 +200,24 @@ def test_identify_bad_arguments_are_one_line_exit_2(args: tuple[str, ...], words
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().count("\n") == 0 and words in r.stderr
     assert r.stdout == ""
+
+
+def test_identify_waits_for_the_pilot_then_runs(tmp_path: Path) -> None:
+    world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover}\n")
+    with sitl("--world", str(world), "--lockstep") as s:
+        pilot = connect(s.tcp(), source_system=250)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vfmav.cli", "identify", "--connect", s.tcp(), "--json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        time.sleep(4.0)  # identify is up and waiting
+        assert proc.poll() is None
+        assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0  # the pilot, a while later
+        out, err = proc.communicate(timeout=240)
+        pilot.close()
+    assert proc.returncode == 0, err[-3000:]
+    assert "waiting up to 30 s for the pilot" in err
+    assert json.loads(out)["yaw_dead_time_s"] == pytest.approx(0.1, rel=0.2)

@@ -94,6 +94,13 @@ def create_parser() -> argparse.ArgumentParser:
         "--yaw-rate", type=float, default=0.2, metavar="RAD_S", help="yaw-rate step (+ and -)"
     )
     i.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="telemetry rate")
+    i.add_argument(
+        "--wait",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="how long to wait for the pilot to arm and select the guided mode before refusing",
+    )
     i.add_argument("--json", action="store_true", help="print the result as one JSON object")
     _signing_arg(i)
     return p
@@ -350,6 +357,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
     ):
         if not 0.0 < value <= hi:
             raise UserError(f"{name} {value:g}: must be > 0 and <= {hi:g}")
+    if not 0.0 <= args.wait <= 3600.0:
+        raise UserError(f"--wait {args.wait:g}: must be within 0..3600 s")
     if args.speed_high <= args.speed_low:
         raise UserError(f"--speed-high {args.speed_high:g}: must be above --speed-low")
     if args.rate < 10.0:
@@ -368,6 +377,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             signing=load_signing(args.signing_key),
         ),
         args.rate,
+        args.wait,
     )
     log.info(
         "identify: %.0f s of steps (speed %g -> %g m/s, yaw rate +-%g rad/s) once the vehicle "

@@ -458,19 +458,40 @@ def identify_mission(plan: Plan, telemetry_rate_hz: float) -> mission_mod.Missio
 class IdentifyService(GuidanceService):
     """The service, with the plan in place of the law, and no tolerance for interruptions."""
 
-    def __init__(self, plan: Plan, endpoint: Endpoint, options: Options, rate_hz: float) -> None:
+    def __init__(
+        self,
+        plan: Plan,
+        endpoint: Endpoint,
+        options: Options,
+        rate_hz: float,
+        wait_s: float = 0.0,
+    ) -> None:
         super().__init__(build(identify_mission(plan, rate_hz)), endpoint, options)
         self.plan = plan
+        self.wait_s = wait_s
         self.record = Record()
 
     async def _engage(self) -> None:
-        """Refuse to move unless the pilot has armed the vehicle and selected GUIDED."""
+        """Wait up to ``wait_s`` for the pilot to arm the vehicle and select the guided mode
+        (answering each pose with a stop setpoint meanwhile, which PX4 needs before it enters
+        OFFBOARD), then refuse to move if they have not."""
         assert self.profile is not None
         tel = self.telemetry
-        waited = 0.0
-        while tel.custom_mode is None and waited < 3.0:  # the first heartbeat with a mode
+        self.phase = "ready"
+        start = self._wall_clock()
+        said = False
+        while not (self.guided and tel.armed):
+            waited = self._wall_clock() - start
+            if waited >= max(self.wait_s, 3.0 if tel.custom_mode is None else 0.0):
+                break
+            if not said and tel.custom_mode is not None:
+                said = True
+                log.warning(
+                    "waiting up to %.0f s for the pilot to arm the vehicle and select %s",
+                    self.wait_s,
+                    self._guided_name,
+                )
             await asyncio.sleep(0.05)
-            waited += 0.05 * self.opt.time_scale
         if not (self.guided and tel.armed):
             mode = self.profile.mode_name(tel.custom_mode) if tel.custom_mode is not None else "?"
             raise ServiceError(
@@ -478,7 +499,6 @@ class IdentifyService(GuidanceService):
                 f"{'' if tel.armed else ', disarmed'}; identify drives only a vehicle the pilot "
                 f"has armed and put in {self._guided_name} (it never does either itself)"
             )
-        self.phase = "ready"
 
     def _paused(self) -> None:
         self.exit_reason = "the pilot left GUIDED or disarmed: identification aborted"
