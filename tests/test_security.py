@@ -223,7 +223,7 @@ class Injector:
         reader = mavlink2.MAVLink(None)
         reader.robust_parsing = True
         previous: bytes | None = None
-        with down, up:
+        with down, up, contextlib.suppress(ConnectionError):  # a side hanging up ends it
             while not self.stop.is_set():
                 ready, _, _ = select.select([down, up], [], [], 0.2)
                 if down in ready:
