@@ -154,24 +154,27 @@ service: {{telemetry_rate_hz: 20, status_period_s: 1{", " + service if service e
 """
 
 
+CLI = (sys.executable, "-m", "vfmav.cli")
+"""The ``vfmav`` command as the tests run it (this checkout's package)."""
+
+
+def cli(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess[str]:
+    """Run ``vfmav ARGS...`` to its end; its exit status, stdout and stderr."""
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, timeout=timeout_s, cwd=ROOT
+    )
+
+
+def cli_process(*args: str) -> subprocess.Popen[str]:
+    """Start ``vfmav ARGS...`` with stdout and stderr piped (the caller ends it)."""
+    return subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+    )
+
+
 def demo(name: str, *extra: str) -> dict[str, Any]:
     """``vfmav demo configs/NAME.yaml --lockstep --json EXTRA...``: its metrics."""
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vfmav.cli",
-            "demo",
-            str(ROOT / "configs" / f"{name}.yaml"),
-            "--lockstep",
-            "--json",
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-    )
+    r = cli("demo", str(ROOT / "configs" / f"{name}.yaml"), "--lockstep", "--json", *extra)
     assert r.returncode == 0, r.stderr[-3000:]
     out: dict[str, Any] = json.loads(r.stdout)
     return out

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from sitl_harness import ROOT, circle_mission, connect, recv, sitl
+from sitl_harness import ROOT, circle_mission, cli, cli_process, connect, recv, sitl
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import faults_table
@@ -40,20 +39,7 @@ def test_mission_under_link_faults(mission: str, faults: str) -> None:
 
 
 def test_fault_spec_errors_are_one_line() -> None:
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vfmav.cli",
-            "demo",
-            str(ROOT / "configs" / "paper_line.yaml"),
-            "--link-faults",
-            "loss=2",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = cli("demo", str(ROOT / "configs" / "paper_line.yaml"), "--link-faults", "loss=2")
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "probability" in r.stderr
 
@@ -71,23 +57,7 @@ def test_autopilot_restart_mid_mission(tmp_path: Path, after: str) -> None:
     mission.write_text(circle_mission("restart_circle", f"after_restart: {after}"))
     endpoint = (f"tcpin:127.0.0.1:{port}",)
     with sitl("--speedup", "4", endpoints=endpoint) as first:
-        svc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "vfmav.cli",
-                "run",
-                str(mission),
-                "--connect",
-                first.tcp(),
-                "--arm",
-                "--set-mode",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-        )
+        svc = cli_process("run", str(mission), "--connect", first.tcp(), "--arm", "--set-mode")
         try:
             gcs = connect(first.tcp(), source_system=250)
             end = time.monotonic() + 30

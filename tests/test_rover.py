@@ -7,14 +7,24 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from sitl_harness import GUIDED, ROOT, arm, connect, demo, set_mode, sitl, world_file
+from sitl_harness import (
+    GUIDED,
+    ROOT,
+    arm,
+    cli,
+    cli_process,
+    connect,
+    demo,
+    set_mode,
+    sitl,
+    world_file,
+)
 
 from vfmav import guidance, mission
 
@@ -77,13 +87,7 @@ def test_rover_obstacle_is_passed_seen_only_through_the_sensors() -> None:
 
 # -- vfmav identify ------------------------------------------------------------------------
 def identify(conn: str, *extra: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "vfmav.cli", "identify", "--connect", conn, *extra],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-    )
+    return cli("identify", "--connect", conn, *extra)
 
 
 def preset_values() -> dict[str, float]:
@@ -157,13 +161,7 @@ def test_identify_stops_and_prints_nothing_when_the_pilot_leaves_guided(tmp_path
     with sitl("--world", str(world), "--speedup", "4") as s:
         pilot = connect(s.tcp(), source_system=250)
         assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "vfmav.cli", "identify", "--connect", s.tcp()],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-        )
+        proc = cli_process("identify", "--connect", s.tcp())
         moving = None
         for _ in range(400):
             p = pilot.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
@@ -190,13 +188,7 @@ def test_identify_stops_and_prints_nothing_when_the_pilot_leaves_guided(tmp_path
     ],
 )
 def test_identify_bad_arguments_are_one_line_exit_2(args: tuple[str, ...], words: str) -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "vfmav.cli", "identify", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=ROOT,
-    )
+    r = cli("identify", *args, timeout_s=60.0)
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().count("\n") == 0 and words in r.stderr
     assert r.stdout == ""
@@ -206,13 +198,7 @@ def test_identify_waits_for_the_pilot_then_runs(tmp_path: Path) -> None:
     world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover}\n")
     with sitl("--world", str(world), "--lockstep") as s:
         pilot = connect(s.tcp(), source_system=250)
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "vfmav.cli", "identify", "--connect", s.tcp(), "--json"],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-        )
+        proc = cli_process("identify", "--connect", s.tcp(), "--json")
         time.sleep(4.0)  # identify is up and waiting
         assert proc.poll() is None
         assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0  # the pilot, a while later

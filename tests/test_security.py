@@ -30,6 +30,8 @@ from sitl_harness import (
     ROOT,
     arm,
     circle_mission,
+    cli,
+    cli_process,
     command,
     connect,
     mav,
@@ -42,7 +44,7 @@ from sitl_harness import (
 )
 
 from sitl.__main__ import main as sitl_main
-from vfmav import cli
+from vfmav import cli as vfmav_cli
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink import signing as signing_io
 
@@ -142,24 +144,16 @@ def test_signing_sitl_ignores_unsigned_and_wrongly_signed_clients(tmp_path: Path
 # -- (b) the service with a key: it flies, and forged poses do not reach it -----------------
 def test_demo_with_a_signing_key_flies(tmp_path: Path) -> None:
     key = key_file(tmp_path, bytes(range(100, 132)))  # 32 raw bytes
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vfmav.cli",
-            "demo",
-            str(config("paper_path_following")),
-            "--lockstep",
-            "--signing-key",
-            str(key),
-            "--set",
-            "sim.duration_s=20",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=ROOT,
+    r = cli(
+        "demo",
+        str(config("paper_path_following")),
+        "--lockstep",
+        "--signing-key",
+        str(key),
+        "--set",
+        "sim.duration_s=20",
+        "--json",
+        timeout_s=120.0,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     m = json.loads(r.stdout)
@@ -284,26 +278,17 @@ def test_service_rejects_forged_poses_and_keeps_flying(tmp_path: Path) -> None:
     with sitl("--speedup", "2", "--signing-key", str(key)) as s:
         host, port = s.endpoint("tcpin").split(":")[1:]
         with injector((host, int(port))) as inj:
-            svc = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "vfmav.cli",
-                    "run",
-                    str(mission),
-                    "--connect",
-                    f"tcp:127.0.0.1:{inj.port}",
-                    "--arm",
-                    "--set-mode",
-                    "--signing-key",
-                    str(key),
-                    "--out",
-                    str(tmp_path),
-                ],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                cwd=ROOT,
+            svc = cli_process(
+                "run",
+                str(mission),
+                "--connect",
+                f"tcp:127.0.0.1:{inj.port}",
+                "--arm",
+                "--set-mode",
+                "--signing-key",
+                str(key),
+                "--out",
+                str(tmp_path),
             )
             attacker = connect(s.tcp(), source_system=1)
             gcs = signed(connect(s.tcp(), source_system=250), key_of(key))
@@ -548,8 +533,8 @@ def test_bad_key_files_are_one_line_and_exit_2(
     key = str(bad_key(tmp_path, kind))
     mission = str(config("paper_line"))
     calls = [
-        (cli.main, ["run", mission, "--connect", "tcp:127.0.0.1:9", "--signing-key", key]),
-        (cli.main, ["demo", mission, "--lockstep", "--signing-key", key]),
+        (vfmav_cli.main, ["run", mission, "--connect", "tcp:127.0.0.1:9", "--signing-key", key]),
+        (vfmav_cli.main, ["demo", mission, "--lockstep", "--signing-key", key]),
         (sitl_main, ["--signing-key", key, "--endpoint", "tcpin:127.0.0.1:0"]),
     ]
     for main, argv in calls:

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,9 +17,10 @@ from pymavlink import mavutil
 from sitl_harness import (
     GUIDED,
     HOLD,
-    ROOT,
     arm,
     circle_mission,
+    cli,
+    cli_process,
     connect,
     demo,
     mav,
@@ -65,24 +64,7 @@ MISSION = circle_mission("e2e_circle", "stale_pose_s: 0.5")
 def service(conn: str, out: Path, *extra: str) -> Iterator[subprocess.Popen[str]]:
     mission = out / "mission.yaml"
     mission.write_text(MISSION)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "vfmav.cli",
-            "run",
-            str(mission),
-            "--connect",
-            conn,
-            "--out",
-            str(out),
-            *extra,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
+    proc = cli_process("run", str(mission), "--connect", conn, "--out", str(out), *extra)
     try:
         yield proc
     finally:
@@ -229,20 +211,6 @@ def test_without_flags_it_waits_for_the_pilot_then_guides(tmp_path: Path) -> Non
 
 
 def test_bad_connection_string_is_one_line(tmp_path: Path) -> None:
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vfmav.cli",
-            "run",
-            str(config("paper_line")),
-            "--connect",
-            "bogus:1",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ},
-    )
+    r = cli("run", str(config("paper_line")), "--connect", "bogus:1", timeout_s=60.0)
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "--connect" in r.stderr

@@ -239,16 +239,37 @@ def _run_async(coro: Any) -> Any:
         return None
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _endpoint(conn: str) -> Any:
+    """The link of ``--connect CONN``; a bad string is the user's mistake."""
     from vfmav.mavlink.link import LinkError, endpoint
-    from vfmav.service import GuidanceService, Options, ServiceError
+
+    try:
+        return endpoint(conn)
+    except LinkError as exc:
+        raise UserError(f"--connect {exc}") from None
+
+
+def _serve(svc: Any, conn: str) -> None:
+    """Run a service on ``--connect CONN`` to its end, its errors as one line each."""
+    from vfmav.mavlink.link import LinkError
+    from vfmav.service import ServiceError
+
+    try:
+        _run_async(svc.run())
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    except ServiceError as exc:
+        raise Failure(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"--connect {conn}: {exc.strerror or exc}") from None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from vfmav.service import GuidanceService, Options
 
     scenario = load_mission(args.mission, _law_overrides(args))
     out = prepare_out(args.out)
-    try:
-        ep = endpoint(args.connect)
-    except LinkError as exc:
-        raise UserError(f"--connect {exc}") from None
+    ep = _endpoint(args.connect)
     signing = load_signing(args.signing_key)
     svc = GuidanceService(
         scenario,
@@ -262,14 +283,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             signing=signing,
         ),
     )
-    try:
-        _run_async(svc.run())
-    except LinkError as exc:
-        raise UserError(str(exc)) from None
-    except ServiceError as exc:
-        raise Failure(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"--connect {args.connect}: {exc.strerror or exc}") from None
+    _serve(svc, args.connect)
     _service_out(out, svc, scenario.mission.guidance.law)
     m = svc.metrics()
     if m:
@@ -346,8 +360,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     from vfmav.identify import IdentifyService, Plan, fit
-    from vfmav.mavlink.link import LinkError, endpoint
-    from vfmav.service import Options, ServiceError
+    from vfmav.service import Options
 
     for name, value, hi in (
         ("--speed-low", args.speed_low, 20.0),
@@ -363,10 +376,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise UserError(f"--speed-high {args.speed_high:g}: must be above --speed-low")
     if args.rate < 10.0:
         raise UserError(f"--rate {args.rate:g}: at least 10 Hz is needed to see a dead time")
-    try:
-        ep = endpoint(args.connect)
-    except LinkError as exc:
-        raise UserError(f"--connect {exc}") from None
+    ep = _endpoint(args.connect)
     plan = Plan(args.speed_low, args.speed_high, args.yaw_rate)
     svc = IdentifyService(
         plan,
@@ -381,20 +391,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
     )
     log.info(
         "identify: %.0f s of steps (speed %g -> %g m/s, yaw rate +-%g rad/s) once the vehicle "
-        "is armed in GUIDED; it needs about 60 m of clear ground ahead",
+        "is armed in GUIDED; with the default steps it needs about 90 m of clear ground ahead "
+        "and 25 m to the right",
         plan.duration_s,
         args.speed_low,
         args.speed_high,
         args.yaw_rate,
     )
-    try:
-        _run_async(svc.run())
-    except LinkError as exc:
-        raise UserError(str(exc)) from None
-    except ServiceError as exc:
-        raise Failure(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"--connect {args.connect}: {exc.strerror or exc}") from None
+    _serve(svc, args.connect)
     if svc.exit_reason != "mission complete":
         print(f"vfmav: {svc.exit_reason or 'stopped'}: no result", file=sys.stderr)
         return EXIT_ABORTED

@@ -7,7 +7,8 @@ vehicle is given a fixed plan of small steps, one setpoint per pose as the servi
 * at ``speed_high``, yaw rate 0 -> +``yaw_rate`` -> -``yaw_rate`` -> 0: the yaw-rate loop;
 * a stop.
 
-It needs about 60 m of clear ground ahead (and 2 ``speed_high / yaw_rate`` to the right).
+With the default steps it drives about 81 m ahead and 19 m to the right of where it starts
+(measured on the ardupilot-rover preset): give it 90 m by 25 m of clear ground.
 From the telemetry (LOCAL_POSITION_NED and ATTITUDE, autopilot time) it fits, by least
 squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent:
 
@@ -78,12 +79,24 @@ class Plan:
         return sum(d for d, _, _ in self.legs)
 
     @property
+    def _first_turn_s(self) -> float:
+        """When the first yaw-rate step starts (the speed steps end)."""
+        t0 = 0.0
+        for d, _, w in self.legs:
+            if w != 0.0:
+                return t0
+            t0 += d
+        raise ValueError("the plan has no yaw-rate step")
+
+    @property
     def speed_window_s(self) -> tuple[float, float]:
-        return 0.0, 17.0
+        """The speed steps, at rest to the first turn."""
+        return 0.0, self._first_turn_s
 
     @property
     def yaw_window_s(self) -> tuple[float, float]:
-        return 16.5, 33.0
+        """The yaw-rate steps, from just before the first to the final stop."""
+        return self._first_turn_s - 0.5, self.duration_s - self.legs[-1][0]
 
     def at(self, t_s: float) -> tuple[float, float]:
         t0 = 0.0
@@ -288,7 +301,6 @@ def fit_speed(a: dict[str, FloatArray], plan: Plan) -> tuple[tuple[float, float,
     sel = _window(a, *plan.speed_window_s)
     t, cmd = a["t"][sel], a["cmd_speed"][sel]
     speed = (a["vx"] * np.cos(a["heading"]) + a["vy"] * np.sin(a["heading"]))[sel]
-    t_step = _first_change(t, cmd, t[0])
     # first guesses: the ramp's slope between 20% and 80% of the first step, a short lag
     v1 = plan.speed_low_m_s
     i20 = np.nonzero(speed > 0.2 * v1)[0]
@@ -306,9 +318,6 @@ def fit_speed(a: dict[str, FloatArray], plan: Plan) -> tuple[tuple[float, float,
     best = nelder_mead(cost, x0, np.array([0.3, 0.7, 0.7]))
     best = nelder_mead(cost, best, np.array([0.1, 0.3, 0.3]))
     accel, tau, integ = (float(v) for v in np.exp(best))
-    log.debug(
-        "speed step at %.2f s: accel %.3f, tau %.3f, integrator %.3f", t_step, accel, tau, integ
-    )
     return (accel, tau, integ), math.sqrt(cost(best))
 
 

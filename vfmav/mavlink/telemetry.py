@@ -51,14 +51,6 @@ class Pose:
         """Forward (signed) speed: the velocity along the heading."""
         return self.vx_m_s * math.cos(self.heading_rad) + self.vy_m_s * math.sin(self.heading_rad)
 
-    @property
-    def ground_speed_m_s(self) -> float:
-        return math.hypot(self.vx_m_s, self.vy_m_s)
-
-    @property
-    def course_rad(self) -> float:
-        return math.atan2(self.vy_m_s, self.vx_m_s)
-
 
 @dataclass
 class TelemetryCounters:
