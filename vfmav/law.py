@@ -37,6 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+from vfmav.geometry import arc
 from vfmav.obstacle import AvoidanceParams, ObstacleForce, repulsion
 
 MIN_REF_YAW_RATE_RAD_S = 1e-9
@@ -208,16 +209,9 @@ def centripetal_force(
 def predict(state: VehicleState, yaw_rate_rad_s: float, ahead_s: float) -> VehicleState:
     """Where the vehicle will be ``ahead_s`` from now holding its speed and ``yaw_rate_rad_s``
     (along the arc they describe)."""
-    psi, v = state.heading_rad, state.speed_m_s
-    dpsi = yaw_rate_rad_s * ahead_s
-    if abs(dpsi) > 1e-9:
-        radius = v / yaw_rate_rad_s
-        x = state.x_m + radius * (math.sin(psi + dpsi) - math.sin(psi))
-        y = state.y_m - radius * (math.cos(psi + dpsi) - math.cos(psi))
-    else:
-        x = state.x_m + v * ahead_s * math.cos(psi)
-        y = state.y_m + v * ahead_s * math.sin(psi)
-    return VehicleState(x, y, math.remainder(psi + dpsi, math.tau), v)
+    v = state.speed_m_s
+    x, y, psi = arc(state.x_m, state.y_m, state.heading_rad, v, yaw_rate_rad_s, ahead_s)
+    return VehicleState(x, y, psi, v)
 
 
 def guide(

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from vfmav.geometry import wrap_pi
+from vfmav.geometry import arc, wrap_pi
 from vfmav.law import Limits
 
 MAX_SUBSTEP_S = 0.005
@@ -172,16 +172,8 @@ class Unicycle:
             self, lp.yaw_slewed_rad_s, lp.yaw_lagged_rad_s, lp.yaw_catch_up_rad_s, delayed, dt
         )
         loop = LoopState(clock, ramp, integral, pending, delayed, slewed, lagged, catch_up)
-        psi = s.heading_rad
-        dpsi = w * dt
-        if abs(dpsi) > 1e-9:
-            radius = v / w
-            x = s.x_m + radius * (math.sin(psi + dpsi) - math.sin(psi))
-            y = s.y_m - radius * (math.cos(psi + dpsi) - math.cos(psi))
-        else:
-            x = s.x_m + v * dt * math.cos(psi + 0.5 * dpsi)
-            y = s.y_m + v * dt * math.sin(psi + 0.5 * dpsi)
-        return UnicycleState(x, y, wrap_pi(psi + dpsi), v, w, loop)
+        x, y, psi = arc(s.x_m, s.y_m, s.heading_rad, v, w, dt)
+        return UnicycleState(x, y, psi, v, w, loop)
 
 
 def speed_response(
