@@ -31,7 +31,8 @@ DEFAULT_ENDPOINTS = ("tcpin:127.0.0.1:5760", "udpout:127.0.0.1:14550")
 
 def create_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="vfmav-sitl", description="MAVLink unicycle SITL (ArduPilot-Rover-like)."
+        prog="vfmav-sitl",
+        description="MAVLink unicycle SITL (ArduPilot-Rover-like, or PX4-rover-like).",
     )
     src = p.add_mutually_exclusive_group()
     src.add_argument("--mission", help="mission YAML: vehicle start, obstacles, sitl block")
@@ -71,6 +72,13 @@ def create_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated s")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
+    p.add_argument(
+        "--autopilot",
+        choices=["ardupilot", "px4"],
+        default="ardupilot",
+        help="personality: ArduPilot Rover (GUIDED, yaw-rate setpoints) or a PX4 rover "
+        "(OFFBOARD, steers to the velocity's bearing, ignores the yaw rate)",
+    )
     p.add_argument("--seed", type=int, help="noise seed (default: the mission's)")
     p.add_argument(
         "--signing-key",
@@ -121,7 +129,7 @@ def load(args: argparse.Namespace) -> Autopilot:
     if args.speedup <= 0:
         raise UserError(f"--speedup {args.speedup}: must be > 0")
     home, yaw = _home(args.home)
-    cfg = config_from(m, home, yaw, args.sysid)
+    cfg = config_from(m, home, yaw, args.sysid, args.autopilot)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
     signing = None

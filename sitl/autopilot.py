@@ -1,4 +1,5 @@
-"""The SITL's autopilot, sans I/O: an ArduPilot-Rover-like MAVLink vehicle.
+"""The SITL's autopilot, sans I/O: an ArduPilot-Rover-like (or, with the ``px4``
+personality, a PX4-rover-like) MAVLink vehicle; :mod:`sitl.personality` says how they differ.
 
 :class:`Autopilot` owns simulated time (integer microseconds), the vehicle (the core's
 :class:`~vfmav.model.Unicycle`), the world, the mode and arming state, the telemetry
@@ -18,6 +19,13 @@ from typing import Any
 import numpy as np
 
 from sitl import sensors
+from sitl.personality import (
+    PERSONALITIES,
+    PX4_OFFBOARD_STREAM_S,
+    PX4_STREAM_GAP_S,
+    Param,
+    Target,
+)
 from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
@@ -28,13 +36,9 @@ from vfmav.world import World
 log = logging.getLogger(__name__)
 mav = mc.mav
 
-MODE_MANUAL, MODE_HOLD, MODE_GUIDED = 0, 4, 15
-MODES = {MODE_MANUAL: "MANUAL", MODE_HOLD: "HOLD", MODE_GUIDED: "GUIDED"}
 CONTROL_WARN_S = 5.0
-"""At most one "ignoring setpoints" STATUSTEXT per source in this much simulated time."""
-ACCEPTED_FRAMES = (mc.MAV_FRAME_LOCAL_NED, 7, mc.MAV_FRAME_BODY_NED, 9)
-"""Frames Rover reads speed + yaw rate in: LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
-BODY_OFFSET_NED. Others are dropped silently, as Rover does."""
+"""At most one "ignoring setpoints" STATUSTEXT per source (or per reason) in this much
+simulated time."""
 
 # message ids and their default intervals (us); 0 = only on request
 ID = {
@@ -81,18 +85,6 @@ STREAM_GROUPS = {  # REQUEST_DATA_STREAM groups as ArduPilot maps them
     mav.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
     mav.MAV_DATA_STREAM_EXTRA3: ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"),
 }
-PARAMS: dict[str, str] = {
-    "WP_SPEED": "speed limit (m/s)",
-    "ATC_ACCEL_MAX": "acceleration limit (m/s^2)",
-    "SIM_TURN_MAX": "yaw-rate limit (rad/s)",
-    "SIM_SPD_TAU": "speed lag time constant (s)",
-    "SIM_YAW_TAU": "yaw-rate lag time constant (s)",
-    "GUID_TIMEOUT": "stop after this long without a setpoint (s)",
-    "SIM_POS_NOISE": "position noise, standard deviation (m)",
-    "SIM_VEL_NOISE": "velocity noise, standard deviation (m/s)",
-    "SIM_HDG_NOISE": "heading noise, standard deviation (rad)",
-    "SIM_HDG_BIAS": "heading estimate bias, + = clockwise of the truth (rad)",
-}
 PARAM_REAL32 = mav.MAV_PARAM_TYPE_REAL32
 
 
@@ -109,6 +101,8 @@ class VehicleConfig:
     physics_rate_hz: float
     seed: int
     system_id: int = 1
+    autopilot: str = "ardupilot"
+    """The personality: ``ardupilot`` or ``px4`` (:mod:`sitl.personality`)."""
 
 
 Outgoing = tuple[Any, Peer | None]
@@ -124,12 +118,18 @@ class Autopilot:
         self.state = cfg.start
         self.vehicle = cfg.vehicle
         self.noise = cfg.estimate
-        self.guided_timeout_s = cfg.guided_timeout_s
         self._noise_at: tuple[int, tuple[float, ...]] = (-1, ())
+        self.persona = PERSONALITIES[cfg.autopilot]()
+        self.guided_timeout_s = self.persona.guided_timeout_s or cfg.guided_timeout_s
+        self.params: dict[str, Param] = self.persona.params
         self.armed = False
-        self.mode = MODE_HOLD
-        self.target: tuple[float, float] = (0.0, 0.0)
+        self.mode = self.persona.initial_mode
+        self.target = Target(0.0)
         self.last_setpoint_us: int | None = None
+        self.stream_since_us: int | None = None
+        """PX4: when the present stream of valid setpoints (> 2 Hz, any mode) began."""
+        self._stream_last_us: int | None = None
+        self._text_warned: dict[str, int] = {}
         self.timed_out = False
         self.colliding = [False] * len(cfg.world.obstacles)
         self.collisions = 0
@@ -155,6 +155,10 @@ class Autopilot:
         disarmed. Every other source's setpoints are ignored (with a STATUSTEXT)."""
         self._control_warned: dict[tuple[int, int], int] = {}
         self.on_setpoint: Callable[[], None] | None = None
+        self.hold_start = False
+        """Keep the vehicle in its start state (speed included) while time runs, until it is
+        first armed in the guided mode: the PX4 personality's lockstep (see
+        :attr:`loop_closed`), so that its mission starts as the ArduPilot one does."""
         self._boot()
 
     # -- helpers ----------------------------------------------------------------------------
@@ -168,7 +172,26 @@ class Autopilot:
 
     @property
     def guided_active(self) -> bool:
-        return self.armed and self.mode == MODE_GUIDED
+        return self.armed and self.mode == self.persona.guided_mode
+
+    @property
+    def loop_closed(self) -> bool:
+        """Lockstep's frozen time may start: once the vehicle is armed in GUIDED (ArduPilot);
+        at once for PX4, whose OFFBOARD can only be entered after a setpoint stream on
+        simulated time (its runs then repeat only from the moment it is armed)."""
+        return self.guided_active or self.persona.kind == "px4"
+
+    @property
+    def streaming(self) -> bool:
+        """PX4's offboard signal: setpoints at > 2 Hz for at least the last second."""
+        if self.stream_since_us is None or self._stream_last_us is None:
+            return False
+        fresh = self.t_us - self._stream_last_us <= PX4_STREAM_GAP_S * 1e6
+        return fresh and self._stream_last_us - self.stream_since_us >= PX4_OFFBOARD_STREAM_S * 1e6
+
+    def heading_estimate(self) -> float:
+        """The heading the autopilot's own loops steer with: the truth plus its bias."""
+        return self.state.heading_rad + self.noise.heading_bias_rad
 
     def send(self, msg: Any, peer: Peer | None = None) -> None:
         self.outbox.append((msg, peer))
@@ -178,7 +201,9 @@ class Autopilot:
         self.send(self.m.statustext_encode(severity, text.encode()[:50]))
 
     def _boot(self) -> None:
-        self.statustext(mav.MAV_SEVERITY_INFO, "vfmav-sitl: unicycle rover ready")
+        self.statustext(
+            mav.MAV_SEVERITY_INFO, f"vfmav-sitl: unicycle rover ready ({self.persona.kind})"
+        )
         self.send(self._origin())
         self.send(self._home())
 
@@ -210,6 +235,10 @@ class Autopilot:
         ok, denied = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             want = msg.param1 > 0.5
+            if want and not self.armed and not self._offboard_ready():
+                self.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: no offboard signal")
+                self._ack(msg, peer, denied)
+                return
             if want != self.armed:
                 self.armed = want
                 self.statustext(
@@ -222,7 +251,8 @@ class Autopilot:
                     self._release_control()
             self._ack(msg, peer, ok)
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
-            self._ack(msg, peer, ok if self.set_mode(int(msg.param2)) else denied)
+            mode = self.persona.mode_from_command(msg.param1, msg.param2, msg.param3)
+            self._ack(msg, peer, ok if self.set_mode(mode) else denied)
         elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(msg, peer, ok if self.set_interval(int(msg.param1), msg.param2) else denied)
         elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
@@ -261,32 +291,44 @@ class Autopilot:
                     self._schedule(name, round(1e6 / rate))
 
     def _on_param_request_list(self, msg: Any, peer: Peer) -> None:
-        for i, name in enumerate(PARAMS):
+        for i, name in enumerate(self.params):
             self.send(self._param_value(name, i), peer)
 
     def _on_param_request_read(self, msg: Any, peer: Peer) -> None:
-        names = list(PARAMS)
+        names = list(self.params)
         name = _param_name(msg.param_id)
         if msg.param_index >= 0 and msg.param_index < len(names) and not name:
             name = names[msg.param_index]
-        if name in PARAMS:
+        if name in self.params:
             self.send(self._param_value(name, names.index(name)), peer)
 
     def _on_param_set(self, msg: Any, peer: Peer) -> None:
         name = _param_name(msg.param_id)
-        if name not in PARAMS:
+        spec = self.params.get(name)
+        if spec is None:
             self.statustext(mav.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50])
             return
         value = float(msg.param_value)
-        if not math.isfinite(value) or value < 0.0:
+        if spec.fixed is not None:
+            self.statustext(mav.MAV_SEVERITY_WARNING, f"{name} is read-only here"[:50])
+        elif not math.isfinite(value) or value < 0.0:
             self.statustext(mav.MAV_SEVERITY_WARNING, f"{name}: bad value {value}"[:50])
         else:
             self.set_param(name, value)
-        names = list(PARAMS)
+        names = list(self.params)
         self.send(self._param_value(name, names.index(name)))
 
     def _on_set_position_target_local_ned(self, msg: Any, peer: Peer) -> None:
-        mask = int(msg.type_mask)
+        if self.persona.kind == "ardupilot" and not self.guided_active:
+            self.counters["setpoints_ignored"] += 1  # Rover reads setpoints only in GUIDED
+            return
+        target = self.persona.setpoint(msg, self.heading_estimate())
+        if isinstance(target, str):
+            self.counters["setpoints_ignored"] += 1
+            if target:
+                self._say_once(target)
+            return
+        self._stream_setpoint()
         if not self.guided_active:
             self.counters["setpoints_ignored"] += 1
             return
@@ -294,35 +336,40 @@ class Autopilot:
         if self.controller is not None and source != self.controller:
             self._not_in_control(source)
             return
-        if int(msg.coordinate_frame) not in ACCEPTED_FRAMES:
-            self.counters["setpoints_ignored"] += 1
-            return
-        if mask & mc.TYPE_MASK_ACCEL_IGNORE != mc.TYPE_MASK_ACCEL_IGNORE:
-            self.counters["setpoints_ignored"] += 1
-            self.statustext(
-                mav.MAV_SEVERITY_WARNING,
-                "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask",
-            )
-            return
-        if mask & 0b011000 or not mask & mc.TYPE_MASK_POSITION_IGNORE:
-            # velocity ignored (vx or vy ignore bit), or a position target: not supported here
-            self.counters["setpoints_ignored"] += 1
-            return
-        vx, vy = float(msg.vx), float(msg.vy)
-        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(msg.yaw_rate)):
-            self.counters["setpoints_ignored"] += 1
-            return
-        speed = math.copysign(math.hypot(vx, vy), vx if vx != 0.0 else 1.0)
-        rate = 0.0 if mask & mc.TYPE_MASK_YAW_RATE_IGNORE else float(msg.yaw_rate)
         if self.controller is None:
             self.controller = source
-            log.info("GUIDED: %d/%d has control", *source)
-        self.target = (speed, rate)
+            log.info("%s: %d/%d has control", self.mode_name, *source)
+        self.target = target
         self.last_setpoint_us = self.t_us
         self.timed_out = False
         self.counters["setpoints"] += 1
         if self.on_setpoint is not None:
             self.on_setpoint()
+
+    def _stream_setpoint(self) -> None:
+        """A valid setpoint arrived (in any mode): PX4 counts it toward its offboard signal."""
+        last = self._stream_last_us
+        if last is None or self.t_us - last > PX4_STREAM_GAP_S * 1e6:
+            self.stream_since_us = self.t_us
+        self._stream_last_us = self.t_us
+
+    def _offboard_ready(self) -> bool:
+        """PX4 enters OFFBOARD, or arms in it, only with a live setpoint stream."""
+        if self.persona.kind != "px4" or self.mode != self.persona.guided_mode:
+            return True
+        return self.streaming
+
+    @property
+    def mode_name(self) -> str:
+        return self.persona.modes.get(self.mode, f"mode {self.mode}")
+
+    def _say_once(self, text: str) -> None:
+        """A warning STATUSTEXT, at most once per :data:`CONTROL_WARN_S` for the same text."""
+        last = self._text_warned.get(text)
+        if last is not None and self.t_us - last < CONTROL_WARN_S * 1e6:
+            return
+        self._text_warned[text] = self.t_us
+        self.statustext(mav.MAV_SEVERITY_WARNING, text)
 
     def _not_in_control(self, source: tuple[int, int]) -> None:
         self.counters["setpoints_not_in_control"] += 1
@@ -342,19 +389,26 @@ class Autopilot:
 
     def _release_control(self) -> None:
         if self.controller is not None:
-            log.info("GUIDED: %d/%d no longer has control", *self.controller)
+            log.info("%s: %d/%d no longer has control", self.mode_name, *self.controller)
         self.controller = None
         self._control_warned.clear()
 
     # -- state changes ----------------------------------------------------------------------
     def set_mode(self, custom_mode: int) -> bool:
-        if custom_mode not in MODES:
+        modes = self.persona.modes
+        if custom_mode not in modes:
             return False
         if custom_mode != self.mode:
+            px4_offboard = self.persona.kind == "px4" and custom_mode == self.persona.guided_mode
+            if px4_offboard and not self.streaming:
+                self.statustext(
+                    mav.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available"
+                )
+                return False
             self._release_control()
             self.mode = custom_mode
-            self.statustext(mav.MAV_SEVERITY_INFO, f"Mode {MODES[custom_mode]}")
-            self.target = (0.0, 0.0)
+            self.statustext(mav.MAV_SEVERITY_INFO, f"Mode {modes[custom_mode]}")
+            self.target = Target(0.0)
             self.last_setpoint_us = None
             self.timed_out = False
         return True
@@ -382,42 +436,51 @@ class Autopilot:
                 return name
         return None
 
-    def param(self, name: str) -> float:
+    def _field(self, key: str) -> float:
         lim, lags, n = self.vehicle.limits, self.vehicle.lags, self.noise
         return {
-            "WP_SPEED": lim.speed_max_m_s,
-            "ATC_ACCEL_MAX": lim.accel_max_m_s2,
-            "SIM_TURN_MAX": lim.yaw_rate_max_rad_s,
-            "SIM_SPD_TAU": lags.speed_tau_s,
-            "SIM_YAW_TAU": lags.yaw_rate_tau_s,
-            "GUID_TIMEOUT": self.guided_timeout_s,
-            "SIM_POS_NOISE": n.position_noise_m,
-            "SIM_VEL_NOISE": n.velocity_noise_m_s,
-            "SIM_HDG_NOISE": n.heading_noise_rad,
-            "SIM_HDG_BIAS": n.heading_bias_rad,
-        }[name]
+            "speed_max": lim.speed_max_m_s,
+            "accel_max": lim.accel_max_m_s2,
+            "yaw_rate_max": lim.yaw_rate_max_rad_s,
+            "speed_tau": lags.speed_tau_s,
+            "yaw_rate_tau": lags.yaw_rate_tau_s,
+            "guided_timeout": self.guided_timeout_s,
+            "position_noise": n.position_noise_m,
+            "velocity_noise": n.velocity_noise_m_s,
+            "heading_noise": n.heading_noise_rad,
+            "heading_bias": n.heading_bias_rad,
+        }[key]
+
+    def param(self, name: str) -> float:
+        """A parameter in the personality's unit (infinite: no limit)."""
+        spec = self.params[name]
+        if spec.fixed is not None:
+            return spec.fixed
+        return self._field(spec.key) * spec.scale
 
     def set_param(self, name: str, value: float) -> None:
+        spec = self.params[name]
+        key, value = spec.key, value / spec.scale
         lim, lags, n = self.vehicle.limits, self.vehicle.lags, self.noise
-        if name == "WP_SPEED":
+        if key == "speed_max":
             lim = replace(lim, speed_max_m_s=value)
-        elif name == "ATC_ACCEL_MAX":
+        elif key == "accel_max":
             lim = replace(lim, accel_max_m_s2=value if value > 0 else math.inf)
-        elif name == "SIM_TURN_MAX":
+        elif key == "yaw_rate_max":
             lim = replace(lim, yaw_rate_max_rad_s=value if value > 0 else math.inf)
-        elif name == "SIM_SPD_TAU":
+        elif key == "speed_tau":
             lags = replace(lags, speed_tau_s=value)
-        elif name == "SIM_YAW_TAU":
+        elif key == "yaw_rate_tau":
             lags = replace(lags, yaw_rate_tau_s=value)
-        elif name == "GUID_TIMEOUT":
+        elif key == "guided_timeout":
             self.guided_timeout_s = max(value, 0.1)
-        elif name == "SIM_POS_NOISE":
+        elif key == "position_noise":
             n = replace(n, position_noise_m=value)
-        elif name == "SIM_VEL_NOISE":
+        elif key == "velocity_noise":
             n = replace(n, velocity_noise_m_s=value)
-        elif name == "SIM_HDG_NOISE":
+        elif key == "heading_noise":
             n = replace(n, heading_noise_rad=value)
-        elif name == "SIM_HDG_BIAS":
+        elif key == "heading_bias":
             n = replace(n, heading_bias_rad=value)
         self.vehicle = replace(self.vehicle, limits=lim, lags=lags)
         self.noise = n
@@ -425,14 +488,17 @@ class Autopilot:
     def _param_value(self, name: str, index: int) -> Any:
         value = self.param(name)
         wire = value if math.isfinite(value) else 0.0  # 0 = no limit on the wire
-        return self.m.param_value_encode(name.encode(), wire, PARAM_REAL32, len(PARAMS), index)
+        return self.m.param_value_encode(name.encode(), wire, PARAM_REAL32, len(self.params), index)
 
     # -- time -------------------------------------------------------------------------------
     def step(self) -> None:
         """Advance one physics period, then queue the telemetry that is due."""
         dt_s = self.dt_us / 1e6
         speed, rate = self._command()
-        self.state = self.vehicle.step(self.state, speed, rate, dt_s)
+        if self.hold_start and self.guided_active:
+            self.hold_start = False
+        if not self.hold_start:
+            self.state = self.vehicle.step(self.state, speed, rate, dt_s)
         self.t_us += self.dt_us
         self._check_collisions()
         self.emit_due(self.t_us)
@@ -461,14 +527,20 @@ class Autopilot:
         if self.last_setpoint_us is None:
             return 0.0, 0.0
         if self.t_us - self.last_setpoint_us > self.guided_timeout_s * 1e6:
-            if not self.timed_out:
+            if self.persona.kind == "px4":  # offboard lost: PX4's failsafe takes over
+                self.statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, holding")
+                self.set_mode(self.persona.hold_mode)
+            elif not self.timed_out:
                 self.timed_out = True
                 self.statustext(
                     mav.MAV_SEVERITY_WARNING,
                     f"target not received last {self.guided_timeout_s:g}secs, stopping",
                 )
             return 0.0, 0.0
-        return self.target
+        if self.target.bearing_rad is None:
+            return self.target.speed_m_s, self.target.yaw_rate_rad_s
+        rate_limit = self.param("RO_YAW_RATE_LIM") if "RO_YAW_RATE_LIM" in self.params else 0.0
+        return self.persona.command(self.target, self.heading_estimate(), rate_limit)
 
     def _check_collisions(self) -> None:
         s = self.state
@@ -527,7 +599,7 @@ class Autopilot:
             return [
                 m.heartbeat_encode(
                     mc.MAV_TYPE_GROUND_ROVER,
-                    mc.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    self.persona.autopilot,
                     base,
                     self.mode,
                     status,
@@ -638,7 +710,11 @@ def _param_name(raw: Any) -> str:
 
 
 def config_from(
-    mission: Any, home: Home | None = None, yaw_deg: float | None = None, system_id: int = 1
+    mission: Any,
+    home: Home | None = None,
+    yaw_deg: float | None = None,
+    system_id: int = 1,
+    autopilot: str = "ardupilot",
 ) -> VehicleConfig:
     """A :class:`VehicleConfig` from a mission (its vehicle, obstacles and ``sitl`` block)."""
     from vfmav.guidance import build_estimate, build_vehicle, build_world, mission_home
@@ -663,4 +739,5 @@ def config_from(
         physics_rate_hz=s.physics_rate_hz,
         seed=s.seed,
         system_id=system_id,
+        autopilot=autopilot,
     )

@@ -2,7 +2,9 @@
 
 Real time by default (``speedup`` scales it). With ``lockstep``, simulated time stands still
 at 0 until the vehicle is first armed in GUIDED (telemetry keeps coming, on wall-clock
-rates); from then on, while it is armed in GUIDED, each pose frame (LOCAL_POSITION_NED)
+rates; the PX4 personality runs in real time until armed in OFFBOARD, whose setpoint-stream
+rule is on simulated time); from then on, while it is armed in GUIDED, each pose frame
+(LOCAL_POSITION_NED)
 waits up to ``lockstep_timeout_s`` of wall time for a setpoint before physics goes on, so a
 closed loop runs as fast as both sides compute and gives the same result every run.
 Messages that arrive on one link and are not addressed to this vehicle alone are forwarded to
@@ -56,6 +58,7 @@ class SitlServer:
         self._reply: asyncio.Future[None] | None = None
         self.awaiting_reply = False  # a pose frame went out in GUIDED: its answer is due
         self.ap.on_setpoint = self._replied
+        self.ap.hold_start = pacing.lockstep and not self.ap.guided_active
         self.lockstep_misses = 0
         self.stopped = asyncio.Event()
         self.dropped = 0
@@ -209,7 +212,7 @@ class SitlServer:
             if p.duration_s is not None and ap.t_s >= p.duration_s:
                 break
             if frozen:
-                if not ap.guided_active:
+                if not ap.loop_closed:
                     self.link_offset_us = int((loop.time() - boot_wall) * 1e6)
                     ap.idle(self.link_offset_us)
                     if self.faults is not None:

@@ -21,6 +21,9 @@ EXIT_USAGE = 2
 EXIT_FAILURE = 1
 EXIT_ABORTED = 3
 """A mission aborted for safety (an autopilot restart with after_restart: abort, ...)."""
+EXIT_OFF_TRACK = 4
+"""The mission ran to its end but not as commanded: it ended off track, or the vehicle did
+not follow a setpoint channel."""
 
 
 class UserError(Exception):
@@ -63,6 +66,7 @@ def create_parser() -> argparse.ArgumentParser:
         help="the autopilot's system id (default: the first autopilot heard)",
     )
     r.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
+    _setpoint_form_arg(r)
     _signing_arg(r)
 
     d = sub.add_parser("demo", help="fly a mission against the built-in SITL on loopback")
@@ -78,6 +82,13 @@ def create_parser() -> argparse.ArgumentParser:
         help="faults on the SITL's link: loss=P,delay_ms=D,jitter_ms=J,duplicate=P,"
         "reorder=P,corrupt=P",
     )
+    d.add_argument(
+        "--autopilot",
+        choices=["ardupilot", "px4"],
+        default="ardupilot",
+        help="the SITL's personality (and the service's profile)",
+    )
+    _setpoint_form_arg(d)
     _signing_arg(d, " (the SITL uses the same key)")
 
     i = sub.add_parser(
@@ -104,6 +115,15 @@ def create_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true", help="print the result as one JSON object")
     _signing_arg(i)
     return p
+
+
+def _setpoint_form_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--setpoint-form",
+        choices=["yaw-rate", "bearing"],
+        help="how speed and yaw rate are sent (default: the autopilot's: yaw-rate for "
+        "ArduPilot, a velocity bearing for PX4's rovers, which ignore the yaw rate)",
+    )
 
 
 def _signing_arg(p: argparse.ArgumentParser, also: str = "") -> None:
@@ -281,25 +301,52 @@ def cmd_run(args: argparse.Namespace) -> int:
             target_system=args.target_system,
             out=out,
             signing=signing,
+            setpoint_form=args.setpoint_form,
         ),
     )
     _serve(svc, args.connect)
     _service_out(out, svc, scenario.mission.guidance.law)
     m = svc.metrics()
     if m:
-        report(
-            {
-                "mission": scenario.mission.name,
-                "law": scenario.mission.guidance.law,
-                **m,
-                **svc.latency_summary(),
-            },
-            args.json,
-        )
+        m = {
+            "mission": scenario.mission.name,
+            "law": scenario.mission.guidance.law,
+            **m,
+            "not_following": svc.not_following,
+            **svc.latency_summary(),
+        }
+        report(m, args.json)
+    return outcome(svc, m)
+
+
+def outcome(svc: Any, metrics: dict[str, Any]) -> int:
+    """The exit status of a guided run, with a loud last line when it is not 0."""
     if "aborted" in svc.exit_reason:
         print(f"vfmav: {svc.exit_reason}", file=sys.stderr)
         return EXIT_ABORTED
-    return 0
+    if svc.exit_reason != "mission complete" or not metrics:
+        return 0  # stopped by a signal: the vehicle is stopped and nothing is claimed
+    problems = []
+    if not metrics["on_track"]:
+        tol = metrics["tolerance_m"]
+        rms = metrics["rms_cross_track_acquired_m"]
+        problems.append(
+            f"OFF TRACK: final tracking error {metrics['final_tracking_error_m']:.2f} m, "
+            + (
+                f"cross-track RMS {rms:.2f} m once on the reference"
+                if rms is not None
+                else "never within the tolerance of the reference"
+            )
+            + f" (service.tolerance_m {tol:g} m)"
+        )
+    if svc.not_following:
+        problems.append(
+            f"NOT FOLLOWING: the vehicle did not follow the {', '.join(svc.not_following)}"
+        )
+    if not problems:
+        return 0
+    print(f"vfmav: mission ended, not as commanded: {'; '.join(problems)}", file=sys.stderr)
+    return EXIT_OFF_TRACK
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -331,6 +378,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 out,
                 spec,
                 (args.signing_key, signing) if signing is not None else None,
+                args.autopilot,
+                args.setpoint_form,
             )
         )
     except (ServiceError, RuntimeError) as exc:
@@ -345,6 +394,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "mission": scenario.mission.name,
         "law": law,
         **result.metrics,
+        "not_following": result.service.not_following,
         **result.service.latency_summary(),
     }
     if out is not None:
@@ -352,10 +402,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             json.dumps(metrics, indent=2) + "\n", encoding="utf-8"
         )
     report(metrics, args.json)
-    if "aborted" in result.service.exit_reason:
-        print(f"vfmav: {result.service.exit_reason}", file=sys.stderr)
-        return EXIT_ABORTED
-    return 0
+    return outcome(result.service, metrics)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:

@@ -87,9 +87,14 @@ async def run_demo(
     out: FsPath | None,
     link_faults: str = "",
     signing: tuple[str, Signing] | None = None,
+    autopilot: str = "ardupilot",
+    setpoint_form: str | None = None,
 ) -> DemoResult:
-    """``signing``: (key file, its configuration): the SITL reads the same file."""
+    """``signing``: (key file, its configuration): the SITL reads the same file.
+    ``autopilot``: the SITL's personality (and the service's profile); ``setpoint_form``
+    overrides the profile's form."""
     extra = ["--link-faults", link_faults] if link_faults else []
+    extra += ["--autopilot", autopilot]
     if signing is not None:
         extra += ["--signing-key", os.path.abspath(signing[0])]
     proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup, extra)
@@ -97,7 +102,8 @@ async def run_demo(
         scenario,
         endpoint(conn),
         Options(
-            autopilot="ardupilot",
+            autopilot=autopilot,
+            setpoint_form=setpoint_form,
             arm=True,
             set_mode=True,
             out=out,

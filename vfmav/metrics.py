@@ -9,7 +9,10 @@
   :data:`SETTLE_M` (None if never);
 * min_obstacle_clearance_m: least distance to any obstacle boundary (None without obstacles);
 * collisions: entries into an obstacle (clearance going from >= 0 to < 0);
-* saturated_fraction: share of steps in which a vehicle limit bound the command.
+* saturated_fraction: share of steps in which a vehicle limit bound the command;
+* mean_speed_m_s: the mean forward speed;
+* on_track (see :func:`on_track`): whether the run ended on its reference, judged against
+  the mission's ``service.tolerance_m``.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ class Series:
     ref_heading: FloatArray
     clearance: FloatArray | None
     saturated: npt.NDArray[np.bool_]
+    speed: FloatArray | None = None
+    avoiding: npt.NDArray[np.bool_] | None = None
+    """Steps in which the obstacle force pushed the vehicle off its reference (on purpose)."""
 
 
 def overshoot(ex_along: FloatArray, ex_cross: FloatArray) -> float:
@@ -52,7 +58,41 @@ def overshoot(ex_along: FloatArray, ex_cross: FloatArray) -> float:
     return max(worst, 0.0)
 
 
-def compute(series: Series, path: Path) -> dict[str, Any]:
+def on_track(
+    t: FloatArray,
+    err: FloatArray,
+    cross_track: FloatArray,
+    tolerance_m: float,
+    avoiding: npt.NDArray[np.bool_] | None = None,
+) -> dict[str, Any]:
+    """The honest outcome of a run. The vehicle *acquires* its reference the first time the
+    tracking error is within ``tolerance_m`` (at once for a run that starts on it); the run
+    is on track when it acquired it, ends within the tolerance, and the cross-track RMS from
+    acquisition on is within it too. A swerve round an obstacle is the law working, not the
+    track lost: from each step in which the obstacle force pushes (``avoiding``) until the
+    tracking error is back within the tolerance, steps are left out of that RMS (a vehicle
+    that never gets back ends off track anyway)."""
+    n = len(t)
+    keep = np.zeros(n, dtype=bool)
+    tracking = False
+    acquired: float | None = None
+    for i in range(n):
+        if avoiding is not None and avoiding[i]:
+            tracking = False
+        elif not tracking and err[i] <= tolerance_m:
+            tracking = True
+            if acquired is None:
+                acquired = float(t[i])
+        keep[i] = tracking
+    if acquired is None:
+        return {"on_track": False, "acquired_s": None, "rms_cross_track_acquired_m": None}
+    xt = cross_track[keep]
+    rms = float(np.sqrt(np.mean(xt * xt))) if len(xt) else 0.0
+    ok = bool(err[-1] <= tolerance_m and rms <= tolerance_m)
+    return {"on_track": ok, "acquired_s": acquired, "rms_cross_track_acquired_m": rms}
+
+
+def compute(series: Series, path: Path, tolerance_m: float = SETTLE_M) -> dict[str, Any]:
     s = series
     ex, ey = s.ref_x - s.x, s.ref_y - s.y
     c, sn = np.cos(s.ref_heading), np.sin(s.ref_heading)
@@ -84,4 +124,7 @@ def compute(series: Series, path: Path) -> dict[str, Any]:
         "min_obstacle_clearance_m": clearance,
         "collisions": collisions,
         "saturated_fraction": float(np.mean(s.saturated)) if len(s.saturated) else 0.0,
+        "mean_speed_m_s": float(np.mean(s.speed)) if s.speed is not None else None,
+        "tolerance_m": tolerance_m,
+        **on_track(s.t, err, xt, tolerance_m, s.avoiding),
     }

@@ -321,6 +321,11 @@ class ServiceSpec:
     loop_delay_warn_s / loop_delay_max_s: the age of the loop (a pose's autopilot time to
     the autopilot's clock when our answer reaches it, measured with TIMESYNC): past the first
     a warning, past the second a fail-safe stop, as for a stale pose.
+    tolerance_m: a run ends on track when the vehicle reached its reference, ends within
+    this distance of it, and the cross-track RMS from then on is within it too (else exit 4).
+    not_following_s: how long a setpoint channel (yaw rate, speed) may go unfollowed, beyond
+    what the autopilot's limits explain, before ``NOT FOLLOWING``; on_not_following: then
+    ``warn`` (go on, exit 4 at the end) or ``failsafe`` (stop as for a stale pose).
     """
 
     anchor: Literal["origin", "start"] = "origin"
@@ -334,6 +339,9 @@ class ServiceSpec:
     link_warn_loss: float = num(0.2, 0.0, 1.0)
     loop_delay_warn_s: float = num(0.08, 0.0, 10.0, lo_open=True)
     loop_delay_max_s: float = num(0.25, 0.0, 10.0, lo_open=True)
+    tolerance_m: float = num(1.0, 0.0, 1e6, lo_open=True)
+    not_following_s: float = num(3.0, 0.5, 600.0)
+    on_not_following: Literal["warn", "failsafe"] = "warn"
 
 
 @dataclass(frozen=True)

@@ -134,6 +134,8 @@ class RunLog:
             ref_heading=col["ref_heading_rad"],
             clearance=col["clearance_m"] if with_obstacles else None,
             saturated=col["saturated"] > 0.5,
+            speed=col["speed_m_s"],
+            avoiding=col["obstacle_push_m"] > 0.0,
         )
 
     def write_csv(self, path: FsPath) -> None:

@@ -21,18 +21,27 @@ import logging
 import math
 import struct
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 from typing import IO, Any
 
 from vfmav import metrics
 from vfmav.guidance import Guidance, Scenario, build, reported_state
-from vfmav.law import VehicleState
+from vfmav.law import Limits, VehicleState
 from vfmav.mavlink import codec as mc
-from vfmav.mavlink.autopilot import PROFILES, Profile, for_heartbeat
+from vfmav.mavlink.autopilot import (
+    BEARING_MAX_OFFSET_RAD,
+    BEARING_MIN_SPEED_M_S,
+    PROFILES,
+    AutopilotLimits,
+    Profile,
+    SetpointForm,
+    for_heartbeat,
+)
 from vfmav.mavlink.link import Endpoint, Peer
 from vfmav.mavlink.telemetry import Pose, Telemetry
+from vfmav.monitor import Monitor
 from vfmav.runlog import RunLog
 
 log = logging.getLogger(__name__)
@@ -46,6 +55,8 @@ LATENCY_SAMPLES = 20_000
 TIMESYNC_PERIOD_S = 1.0
 STOP_SETPOINTS = 3
 LINK_LOST_S = 5.0
+PARAM_TIMEOUT_S = 0.5
+PARAM_TRIES = 3
 STREAMED = (
     "LOCAL_POSITION_NED",
     "ATTITUDE",
@@ -74,6 +85,7 @@ class Options:
     time_scale: float = 1.0  # simulated seconds per wall second (for wall-clock timeouts)
     disarm_at_end: bool = False
     signing: mc.Signing | None = None  # MAVLink 2 signing: sign all, accept only signed
+    setpoint_form: SetpointForm | None = None  # None: the autopilot profile's
 
 
 @dataclass
@@ -127,6 +139,46 @@ class _Commands:
             self.pending.pop(command, None)
 
 
+class _Params:
+    """PARAM_REQUEST_READ by name, all at once, each retried until its PARAM_VALUE comes.
+    A parameter the autopilot does not have never answers: after the tries it is missing."""
+
+    def __init__(self, send: Callable[[Any], None], codec: mc.Codec) -> None:
+        self.send = send
+        self.codec = codec
+        self.values: dict[str, float] = {}
+        self.bytewise = False
+        self._wanted: set[str] = set()
+        self._arrived = asyncio.Event()
+
+    def on_value(self, msg: Any) -> None:
+        name = mc.param_id(msg.param_id)
+        if name in self._wanted:
+            self.values[name] = mc.param_value(msg, self.bytewise)
+            self._wanted.discard(name)
+            if not self._wanted:
+                self._arrived.set()
+
+    async def read(
+        self, target: tuple[int, int], names: Sequence[str], timeout_s: float
+    ) -> dict[str, float]:
+        self._wanted = {n for n in names if n not in self.values}
+        for _ in range(PARAM_TRIES):
+            if not self._wanted:
+                break
+            self._arrived.clear()
+            for name in sorted(self._wanted):
+                self.send(
+                    self.codec.mav.param_request_read_encode(
+                        target[0], target[1], name.encode(), -1
+                    )
+                )
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._arrived.wait(), timeout_s)
+        self._wanted = set()
+        return {n: self.values[n] for n in names if n in self.values}
+
+
 class GuidanceService:
     def __init__(self, scenario: Scenario, endpoint: Endpoint, options: Options) -> None:
         self.scenario = scenario
@@ -137,6 +189,13 @@ class GuidanceService:
         self.parsers: dict[Peer, mc.Codec] = {}
         self.telemetry = Telemetry(options.target_system)
         self.commands = _Commands(self._send, self.codec)
+        self.params = _Params(self._send, self.codec)
+        self.autopilot_limits = AutopilotLimits()
+        self.monitor: Monitor | None = None
+        self.not_following: list[str] = []
+        """Channels the vehicle stopped following at some time of the run (in order)."""
+        self.bearing_horizon_s = 0.0
+        self.setpoint_form: SetpointForm = "yaw-rate"
         self.profile: Profile | None = None
         self.guidance: Guidance | None = None
         self.log = RunLog()
@@ -211,10 +270,21 @@ class GuidanceService:
                 if self.opt.autopilot in PROFILES
                 else for_heartbeat(tel.autopilot_type or 0)
             )
-            log.info("autopilot profile: %s", self.profile.name)
-        if msg.get_type() == "COMMAND_ACK" and msg.get_srcSystem() == tel.system:
+            self.params.bytewise = self.profile.name == "px4"
+            self.setpoint_form = self.opt.setpoint_form or self.profile.setpoint_form
+            log.info(
+                "autopilot profile: %s (setpoints: %s form%s)",
+                self.profile.name,
+                self.setpoint_form,
+                "" if self.opt.setpoint_form is None else ", as asked",
+            )
+        kind = msg.get_type()
+        from_autopilot = msg.get_srcSystem() == tel.system
+        if kind == "COMMAND_ACK" and from_autopilot:
             self.commands.on_ack(msg)
-        if msg.get_type() == "TIMESYNC" and tel.loop_delay_s is not None:
+        elif kind == "PARAM_VALUE" and from_autopilot:
+            self.params.on_value(msg)
+        if kind == "TIMESYNC" and tel.loop_delay_s is not None:
             self._check_delay()
         if tel.restarted:
             tel.restarted = False
@@ -315,6 +385,8 @@ class GuidanceService:
             log.info("back in GUIDED: guidance resumes")
             if self.guidance is not None:
                 self.guidance.reset()
+            if self.monitor is not None:
+                self.monitor.reset()
         self.phase = "active"
         assert self.mission_t0 is not None and self.guidance is not None
         t = pose.t_s - self.mission_t0
@@ -337,6 +409,8 @@ class GuidanceService:
         cmd = step.command
         self._setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s)
         self.stats.latencies_us.append((time.perf_counter() - t_in) * 1e6)
+        if self.monitor is not None:
+            self._watch_following(pose, t, state.speed_m_s, cmd.speed_m_s, cmd.yaw_rate_rad_s)
         self.stats.steps += 1
         self.mission_t = t
         clearance = self.world.clearance(state.x_m, state.y_m) if self.world.obstacles else math.inf
@@ -348,12 +422,49 @@ class GuidanceService:
             self.exit_reason = "mission complete"
             self.done.set()
 
+    def _watch_following(
+        self, pose: Pose, t: float, speed_m_s: float, speed_cmd: float, yaw_rate_cmd: float
+    ) -> None:
+        """Feed the control-authority monitor; say loudly when a channel stops (or starts
+        again) following, and act as ``service.on_not_following`` says."""
+        assert self.monitor is not None
+        svc = self.mission.service
+        for v in self.monitor.update(
+            pose.t_s, speed_cmd, yaw_rate_cmd, speed_m_s, pose.yaw_rate_rad_s
+        ):
+            if v.following:
+                log.warning("the vehicle follows the %s again: %s", v.channel, v.describe())
+                continue
+            if v.channel not in self.not_following:
+                self.not_following.append(v.channel)
+            log.error(
+                "NOT FOLLOWING at t = %.1f s: %s; not the autopilot's limits (%s)%s",
+                t,
+                v.describe(),
+                self.autopilot_limits.describe(),
+                ": stopping (on_not_following is failsafe)"
+                if svc.on_not_following == "failsafe"
+                else "",
+            )
+            if svc.on_not_following == "failsafe" and self.failsafe_latch is None:
+                self._fail_safe(f"NOT FOLLOWING the {v.channel}")
+
     def _setpoint(self, speed: float, yaw_rate: float) -> None:
         if self.telemetry.system is None:
             return
         pose = self.telemetry.pose
         ms = mc.s_to_ms(pose.t_s) if pose is not None else 0
-        self._send(mc.setpoint_body_velocity(self.codec, ms, *self.target, speed, yaw_rate))
+        if self.setpoint_form == "bearing":
+            offset = max(
+                -BEARING_MAX_OFFSET_RAD,
+                min(BEARING_MAX_OFFSET_RAD, yaw_rate * self.bearing_horizon_s),
+            )
+            msg = mc.setpoint_body_bearing(
+                self.codec, ms, *self.target, max(speed, BEARING_MIN_SPEED_M_S), offset
+            )
+        else:
+            msg = mc.setpoint_body_velocity(self.codec, ms, *self.target, speed, yaw_rate)
+        self._send(msg)
         self.stats.setpoints += 1
 
     def _start_mission(self, pose: Pose) -> None:
@@ -599,6 +710,109 @@ class GuidanceService:
         if initial and self.mission.reference.waypoints_deg:
             await self._get_home()
 
+    async def _read_limits(self) -> None:
+        """Read what the autopilot allows; plan with it where the mission asks for more (one
+        loud line each), and say so when the reference itself is faster than the vehicle
+        may go."""
+        assert self.profile is not None
+        p = self.profile
+        values = await self.params.read(
+            self.target, p.params, PARAM_TIMEOUT_S / self.opt.time_scale
+        )
+        lim = p.limits(values)
+        self.autopilot_limits = lim
+        missing = [n for n in p.params if n not in values]
+        log.info(
+            "autopilot limits: %s%s",
+            lim.describe(),
+            f" (not read: {', '.join(missing)})" if missing else "",
+        )
+        if self.setpoint_form == "bearing":
+            self.bearing_horizon_s = p.bearing_horizon_s(
+                lim, 1.0 / self.mission.service.telemetry_rate_hz
+            )
+            log.info(
+                "setpoints as a velocity bearing: the yaw rate times %.3f s from the nose "
+                "(1 / RO_YAW_P + half a pose period)",
+                self.bearing_horizon_s,
+            )
+        if lim.skid_steer is False and lim.turn_radius_min_m:
+            log.info(
+                "the vehicle steers like a car (least turn radius %.2f m): it cannot turn "
+                "without speed",
+                lim.turn_radius_min_m,
+            )
+        mine = self.scenario.vehicle.limits
+        speed_max = self._plan_with(
+            "speed",
+            mine.speed_max_m_s,
+            lim.speed_max_m_s,
+            "m/s",
+            "vehicle.limits.speed_max_m_s",
+            lim.sources.get("speed_max_m_s"),
+        )
+        accel_max = self._plan_with(
+            "acceleration",
+            mine.accel_max_m_s2,
+            lim.accel_max_m_s2,
+            "m/s^2",
+            "vehicle.limits.accel_max_m_s2",
+            lim.sources.get("accel_max_m_s2"),
+        )
+        yaw_max = self._plan_with(
+            "yaw rate",
+            mine.yaw_rate_max_rad_s,
+            lim.yaw_rate_max_rad_s,
+            "rad/s",
+            "vehicle.limits.yaw_rate_max_rad_s",
+            lim.sources.get("yaw_rate_max_rad_s"),
+        )
+        planned = Limits(mine.speed_min_m_s, speed_max, yaw_max, accel_max)
+        if planned != mine:
+            vehicle = replace(self.scenario.vehicle, limits=planned)
+            self.scenario = replace(self.scenario, vehicle=vehicle)
+        ref_speed = float(self.scenario.path.speed.max()) if len(self.scenario.path.speed) else 0.0
+        if lim.speed_max_m_s is not None and ref_speed > lim.speed_max_m_s:
+            what = "trajectory" if self.scenario.trajectory is not None else "path"
+            log.error(
+                "%s: the %s runs at up to %.2f m/s but the autopilot caps the speed at "
+                "%.2f m/s (%s)%s",
+                "UNTRACKABLE" if what == "trajectory" else "TOO FAST",
+                what,
+                ref_speed,
+                lim.speed_max_m_s,
+                lim.sources.get("speed_max_m_s", "?"),
+                ": the vehicle will fall behind it"
+                if what == "trajectory"
+                else ": the vehicle will follow it slower",
+            )
+
+    @staticmethod
+    def _plan_with(
+        what: str,
+        mission: float,
+        autopilot: float | None,
+        unit: str,
+        field_name: str,
+        source: str | None,
+    ) -> float:
+        if autopilot is None or mission <= autopilot:
+            return mission
+        log.error(
+            "AUTOPILOT LIMIT: the mission allows a %s of %g %s (%s) but the autopilot allows "
+            "%g %s (%s): planning with %g %s",
+            what,
+            mission,
+            unit,
+            field_name,
+            autopilot,
+            unit,
+            source,
+            autopilot,
+            unit,
+        )
+        return autopilot
+
     async def _get_home(self) -> None:
         for _ in range(5):
             if self.telemetry.home is not None:
@@ -692,7 +906,9 @@ class GuidanceService:
             await asyncio.sleep(0.05)
         self.phase = "configure"
         await self._configure()
+        await self._read_limits()
         self.guidance = Guidance(self.scenario)
+        self.monitor = Monitor(self.mission.service.not_following_s, self.autopilot_limits)
         self.world = self.scenario.world
         await self._engage()
         recover = asyncio.create_task(self._recover())
@@ -749,7 +965,11 @@ class GuidanceService:
     def metrics(self) -> dict[str, Any]:
         if not self.log.rows:
             return {}
-        return metrics.compute(self.log.series(bool(self.world.obstacles)), self.scenario.path)
+        return metrics.compute(
+            self.log.series(bool(self.world.obstacles)),
+            self.scenario.path,
+            self.mission.service.tolerance_m,
+        )
 
     def latency_summary(self) -> dict[str, float]:
         lat = sorted(self.stats.latencies_us)

@@ -50,5 +50,7 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
             state = scenario.vehicle.step(
                 state, step.command.speed_m_s, step.command.yaw_rate_rad_s, dt
             )
-    result = metrics.compute(log.series(bool(world.obstacles)), scenario.path)
+    result = metrics.compute(
+        log.series(bool(world.obstacles)), scenario.path, scenario.mission.service.tolerance_m
+    )
     return SimResult(scenario, guidance.law, log, result)

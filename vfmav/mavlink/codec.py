@@ -405,3 +405,70 @@ def setpoint_body_velocity(
         0.0,
         yaw_rate_rad_s,
     )
+
+
+TYPE_MASK_VELOCITY_ONLY = (
+    TYPE_MASK_POSITION_IGNORE | TYPE_MASK_ACCEL_IGNORE | TYPE_MASK_YAW_IGNORE
+) | TYPE_MASK_YAW_RATE_IGNORE
+"""3527: use vx, vy, vz only (PX4 drops the whole velocity if any of its ignore bits is set)."""
+
+
+def setpoint_body_bearing(
+    codec: Codec,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    speed_m_s: float,
+    bearing_rad: float,
+) -> Message:
+    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED, type_mask 3527: a velocity of
+    ``speed_m_s`` pointing ``bearing_rad`` from the nose (positive = right), vz = 0, yaw and
+    yaw rate ignored (the bearing form of :mod:`vfmav.mavlink.autopilot`)."""
+    return codec.mav.set_position_target_local_ned_encode(
+        time_boot_ms,
+        target_system,
+        target_component,
+        MAV_FRAME_BODY_NED,
+        TYPE_MASK_VELOCITY_ONLY,
+        0.0,
+        0.0,
+        0.0,
+        speed_m_s * math.cos(bearing_rad),
+        speed_m_s * math.sin(bearing_rad),
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )
+
+
+def param_id(raw: Any) -> str:
+    """A PARAM_* message's param_id as text (NUL padding stripped)."""
+    if isinstance(raw, bytes | bytearray):
+        raw = bytes(raw).decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+_INT_PARAM_TYPES = {
+    mavlink2.MAV_PARAM_TYPE_UINT8: "B",
+    mavlink2.MAV_PARAM_TYPE_INT8: "b",
+    mavlink2.MAV_PARAM_TYPE_UINT16: "H",
+    mavlink2.MAV_PARAM_TYPE_INT16: "h",
+    mavlink2.MAV_PARAM_TYPE_UINT32: "I",
+    mavlink2.MAV_PARAM_TYPE_INT32: "i",
+}
+
+
+def param_value(msg: Message, bytewise: bool) -> float:
+    """PARAM_VALUE -> the parameter's value. ArduPilot sends integers cast to float; PX4
+    sends them byte-wise (the integer's bytes in the float's place), as its
+    MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE says."""
+    value = float(msg.param_value)
+    fmt = _INT_PARAM_TYPES.get(int(msg.param_type))
+    if not bytewise or fmt is None:
+        return value
+    raw = struct.pack("<f", value)
+    size = struct.calcsize(fmt)
+    return float(struct.unpack("<" + fmt, raw[:size])[0])
