@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench soak faults rover clean
+.PHONY: venv test lint demo bench soak faults rover real clean
 
 venv: $(STAMP)
 
@@ -35,6 +35,11 @@ faults: venv
 
 rover: venv
 	$(BIN)/python benchmarks/rover_table.py
+
+# the real autopilots' SITLs, built outside the project (README: make real):
+# ARDUPILOT_ROOT=~/sitl/ap/ardupilot PX4_ROOT=~/sitl/px4/px4 make real
+real: venv
+	$(BIN)/python benchmarks/real_autopilot.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

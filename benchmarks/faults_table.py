@@ -54,7 +54,7 @@ def fly(mission: str, faults: str) -> Row:
     if faults != "none":
         cmd += ["--link-faults", faults]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
-    ok = r.returncode in (0, 3)  # 3: aborted after a fail-safe stop
+    ok = r.returncode in (0, 3, 4)  # 3: aborted after a fail-safe stop; 4: not as commanded
     metrics = json.loads(r.stdout) if ok and r.stdout.strip() else {}
     warned = "LINK QUALITY" in r.stderr or "LOOP DELAY" in r.stderr
     return Row(mission, faults, r.returncode, metrics, "stop setpoint sent" in r.stderr, warned)

@@ -236,9 +236,28 @@ def command(m: Any, cmd: int, *params: float, timeout_s: float = 3.0) -> int | N
     return None
 
 
-def wait_until_armable(m: Any, started: float) -> None:
-    """Arm (and disarm at once) as soon as the autopilot allows it: its estimator is ready."""
+EKF_READY = 0x01 | 0x02 | 0x10
+"""EKF_STATUS_REPORT flags: attitude, horizontal velocity, absolute horizontal position."""
+
+
+def wait_until_armable(m: Any, autopilot: str, started: float) -> None:
+    """Wait for the estimator (ArduPilot: EKF_STATUS_REPORT and a 3D fix), then arm (and
+    disarm at once) as soon as the autopilot allows it."""
     last_text = ""
+    if autopilot == "ardupilot":
+        for msg_id in (mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, mav.MAVLINK_MSG_ID_GPS_RAW_INT):
+            command(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 500_000)
+        ekf = fix = False
+        while not (ekf and fix):
+            if time.monotonic() - started > READY_TIMEOUT_S:
+                raise RuntimeError(f"the EKF was not ready in {READY_TIMEOUT_S:.0f} s")
+            msg = m.recv_match(type=["EKF_STATUS_REPORT", "GPS_RAW_INT"], blocking=True, timeout=1)
+            if msg is None:
+                continue
+            if msg.get_type() == "EKF_STATUS_REPORT":
+                ekf = msg.flags & EKF_READY == EKF_READY
+            else:
+                fix = msg.fix_type >= 3
     while time.monotonic() - started < READY_TIMEOUT_S:
         m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         if command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_ACCEPTED:
@@ -259,7 +278,7 @@ def booted(v: Vehicle, root: Path, speedup: float) -> Iterator[tuple[Booted, Any
     try:
         t0 = time.monotonic()
         m = link(b.harness_conn)
-        wait_until_armable(m, t0)
+        wait_until_armable(m, v.autopilot, t0)
         yield b, m
     finally:
         with contextlib.suppress(Exception):

@@ -173,8 +173,11 @@ def cli_process(*args: str) -> subprocess.Popen[str]:
 
 
 def demo(name: str, *extra: str) -> dict[str, Any]:
-    """``vfmav demo configs/NAME.yaml --lockstep --json EXTRA...``: its metrics."""
+    """``vfmav demo configs/NAME.yaml --lockstep --json EXTRA...``: its metrics. The exit
+    status must say what the metrics say: 0 on track and followed, 4 otherwise."""
     r = cli("demo", str(ROOT / "configs" / f"{name}.yaml"), "--lockstep", "--json", *extra)
-    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.returncode in (0, 4), r.stderr[-3000:]
     out: dict[str, Any] = json.loads(r.stdout)
+    honest = out["on_track"] and not out["not_following"]
+    assert r.returncode == (0 if honest else 4), r.stderr[-3000:]
     return out

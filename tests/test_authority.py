@@ -258,3 +258,11 @@ def test_a_swerve_round_an_obstacle_is_not_losing_the_track() -> None:
     assert outcome(err)["on_track"] is False
     r = outcome(err, pushed)  # out from the first push until back within 1 m
     assert r["on_track"] is True and r["rms_cross_track_acquired_m"] < 0.5
+
+
+def test_a_speed_loop_running_a_third_fast_is_mistuned_one_at_its_own_speed_is_not() -> None:
+    # PX4's SIH rover ran 2.06 m/s when 1.48 was commanded: not called disobedient
+    assert drive(Monitor(3.0, AutopilotLimits()), 8.0, 0.0, 0.0, 1.48, 2.06) == []
+    # a vehicle driving at 5 m/s whatever it is told (2 m/s) is
+    verdicts = drive(Monitor(3.0, AutopilotLimits()), 8.0, 0.0, 0.0, 2.0, 5.0)
+    assert [(v.channel, v.following) for _, v in verdicts] == [("speed", False)]

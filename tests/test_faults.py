@@ -26,6 +26,7 @@ def test_mission_under_link_faults(mission: str, faults: str) -> None:
     assert row.returncode == (3 if row.failsafe else 0)  # a fail-safe stop aborts the run
     m = row.metrics
     assert m["collisions"] == 0
+    assert m["not_following"] == []  # faults on the link are not a vehicle disobeying
     if mission == "paper_path_following":
         # tracking holds under 3 m, or the service stopped the vehicle and said so
         assert m["max_cross_track_m"] < 3.0 or row.failsafe

@@ -232,3 +232,27 @@ def test_at_a_standstill_the_turn_time_keeps_the_yaw_command_from_slamming(
         assert jump > largest_jump
     else:
         assert jump < largest_jump
+
+
+def test_course_filter_keeps_the_heading_smooth_and_takes_the_course_bias_out() -> None:
+    # GIVEN a heading reported 0.1 rad off the true course (bias, slip) and a velocity whose
+    # direction is right on average but scattered by 0.15 rad
+    sc = guidance.build(
+        mission.load(config_path("rover_path_following"), ["guidance.course_filter_s=20"])
+    )
+    g = guidance.Guidance(sc)
+    rng = np.random.default_rng(5)
+    course_true, heading = 0.3, 0.4
+    used = []
+    for _ in range(3000):  # 120 s at 25 Hz
+        c = course_true + rng.normal(0.0, 0.15)
+        s = guidance.reported_state(0.0, 0.0, heading, 3.0 * math.cos(c), 3.0 * math.sin(c))
+        used.append(g.over_ground(s, 0.04).heading_rad)
+    late = np.array(used[-1000:])
+    # THEN the law's course is the true one on average, with a fraction of the scatter
+    assert abs(late.mean() - course_true) < 0.01
+    assert late.std() < 0.15 / 5
+    # while the raw course (no filter) carries all of it
+    raw = guidance.Guidance(guidance.build(mission.load(config_path("rover_path_following"))))
+    s = guidance.reported_state(0.0, 0.0, heading, 3.0 * math.cos(0.5), 3.0 * math.sin(0.5))
+    assert raw.over_ground(s, 0.04).heading_rad == pytest.approx(0.5)

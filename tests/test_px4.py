@@ -207,3 +207,23 @@ def test_an_ardupilot_vehicle_says_what_it_is(tmp_path: Path) -> None:
     assert "WP_SPEED 6" in limits and "ATC_ACCEL_MAX 2" in limits and "skid-steered" in limits
     assert "not read" not in limits  # the SITL serves every parameter the profile reads
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+CONFIGS = sorted(p.stem for p in (ROOT / "configs").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_every_mission_on_the_built_in_sitl_ends_on_track_and_followed(name: str) -> None:
+    # the monitor never fires on a vehicle that does as it is told, and every shipped mission
+    # ends on its reference (exit 0)
+    code, m, err = demo_run(str(ROOT / "configs" / f"{name}.yaml"))
+    assert code == 0, err[-2000:]
+    assert m["on_track"] is True and m["not_following"] == []
+    assert "NOT FOLLOWING" not in err
+
+
+@pytest.mark.parametrize("name", ["rover_path_following", "rover_path_following_px4"])
+def test_rover_paths_on_the_px4_personality_end_on_track_and_followed(name: str) -> None:
+    code, m, err = demo_run(str(ROOT / "configs" / f"{name}.yaml"), "--autopilot", "px4")
+    assert code == 0, err[-2000:]
+    assert m["on_track"] is True and m["not_following"] == []

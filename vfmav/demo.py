@@ -15,6 +15,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from vfmav.guidance import Scenario
+from vfmav.mavlink.autopilot import SetpointForm
 from vfmav.mavlink.codec import Signing
 from vfmav.mavlink.link import endpoint
 from vfmav.service import GuidanceService, Options
@@ -88,7 +89,7 @@ async def run_demo(
     link_faults: str = "",
     signing: tuple[str, Signing] | None = None,
     autopilot: str = "ardupilot",
-    setpoint_form: str | None = None,
+    setpoint_form: SetpointForm | None = None,
 ) -> DemoResult:
     """``signing``: (key file, its configuration): the SITL reads the same file.
     ``autopilot``: the SITL's personality (and the service's profile); ``setpoint_form``

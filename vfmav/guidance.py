@@ -197,6 +197,8 @@ class Guidance:
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
         self.sent: collections.deque[tuple[float, float]] = collections.deque()
         """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
+        self.slip_rad: float | None = None
+        """``course_filter_s``: the slow mean of course minus heading (estimator bias, slip)."""
 
     def reset(self) -> None:
         """Forget the last command (after a pause, the limits start from the measured speed)."""
@@ -218,11 +220,17 @@ class Guidance:
         # before the first command the vehicle was doing the first one's rate, near enough
         return (total + sent[0][1] * (lead_s - covered)) / lead_s
 
-    def over_ground(self, state: law.VehicleState) -> law.VehicleState:
+    def over_ground(self, state: law.VehicleState, dt_s: float = 0.0) -> law.VehicleState:
         """The state the law works on: in the autopilot form, the velocity's direction and size
         (course over ground) stand for heading and speed while the vehicle moves forward at
         ``guidance.course_min_speed_m_s`` or more; below it (or in the paper's form) the
-        reported heading and forward speed."""
+        reported heading and forward speed.
+
+        With ``guidance.course_filter_s`` > 0 the course is the reported heading plus the
+        slow mean (first order over that time, updated with each ``dt_s``) of course minus
+        heading: an estimator whose heading is smooth but biased (ArduPilot's EKF yaw, 1-2
+        degrees off the ground track) and whose velocity direction is unbiased but noisy
+        (PX4's SIH rover: 0.1-0.16 rad of scatter at 2 m/s) gives the law the best of each."""
         g = self.scenario.mission.guidance
         gs = state.ground_speed_m_s
         if (
@@ -233,7 +241,15 @@ class Guidance:
             or state.speed_m_s <= 0.0
         ):
             return law.VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
-        return law.VehicleState(state.x_m, state.y_m, state.course_rad, gs)
+        if g.course_filter_s <= 0.0:
+            return law.VehicleState(state.x_m, state.y_m, state.course_rad, gs)
+        diff = math.remainder(state.course_rad - state.heading_rad, 2.0 * math.pi)
+        if self.slip_rad is None:
+            self.slip_rad = diff
+        else:
+            a = dt_s / (g.course_filter_s + dt_s)
+            self.slip_rad += a * math.remainder(diff - self.slip_rad, 2.0 * math.pi)
+        return law.VehicleState(state.x_m, state.y_m, state.heading_rad + self.slip_rad, gs)
 
     def step(
         self,
@@ -245,7 +261,7 @@ class Guidance:
         sc = self.scenario
         g = sc.mission.guidance
         dt = sc.dt_s if dt_s is None else dt_s
-        state = self.over_ground(state)
+        state = self.over_ground(state, dt)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
         traj = sc.trajectory
         match = self.cursor.closest(state.x_m, state.y_m)

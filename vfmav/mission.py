@@ -203,11 +203,16 @@ class GuidanceSpec:
     the internal speed state may run from the measured speed (anti-windup, m/s); yaw_lead_s:
     how far ahead (s) the law looks, along the arc of the yaw rates still in flight, for the
     yaw-rate loop's dead time and lag; turn_time_s: at low speed, the least time the law takes
-    to turn the heading toward the force (see :class:`vfmav.law.VFGains`)."""
+    to turn the heading toward the force (see :class:`vfmav.law.VFGains`); course_filter_s:
+    0 = the course over ground is the measured velocity's direction; > 0 = the reported
+    heading plus the slow mean (first order, this time constant, s) of course minus heading:
+    the heading's smoothness with the velocity's lack of bias, for estimators whose velocity
+    direction is noisy (see :meth:`vfmav.guidance.Guidance.over_ground`)."""
 
     law: Literal["vf", "nlgl", "pure-pursuit"] = "vf"
     form: Literal["autopilot", "paper"] = "autopilot"
     course_min_speed_m_s: float = num(1.0, 0.0, 100.0)
+    course_filter_s: float = num(0.0, 0.0, 600.0)
     speed_lead_s: float = num(0.65, 0.0, 10.0)
     speed_band_m_s: float = num(0.5, 0.0, 100.0, lo_open=True)
     yaw_lead_s: float = num(0.15, 0.0, 5.0)

@@ -14,11 +14,14 @@ measured forward speed and ATTITUDE's yaw rate). Over a sliding window of ``wind
   the commanded direction (the smoothed measured rate projected on the command's sign,
   integrated). Integrals over seconds are blind to the inner loops' tenths of a second of
   lag, and a vehicle that ignores the channel turns ~0 of it.
-* speed: the command is cut to the autopilot's speed cap. Not following is a shortfall (or
-  excess) of more than :data:`SPEED_TOLERANCE_M_S` or :data:`SPEED_TOLERANCE_SHARE` of the
-  command, of one sign at every sample of the window, while the measured speed moved toward
-  the command by less than :data:`SPEED_MIN_PROGRESS` of the mean gap: a vehicle
-  accelerating at its limit toward a new command is following.
+* speed: the command is cut to the autopilot's speed cap. Not following is a shortfall of
+  more than :data:`SPEED_TOLERANCE_M_S` or :data:`SPEED_TOLERANCE_SHARE` of the command (or
+  an excess of more than that or :data:`SPEED_EXCESS_SHARE`: a speed loop that runs a
+  third fast is mistuned, one that drives at its own speed is not following) at every sample
+  of the window, while the measured speed moved toward the command by less than
+  :data:`SPEED_MIN_PROGRESS` of the mean gap: a vehicle accelerating at its limit toward a
+  new command is following. Once failing, the channel follows again when at most half of a
+  window's samples are outside the tolerance.
 
 :meth:`Monitor.update` returns the channels that start or stop following at that sample.
 """
@@ -40,6 +43,7 @@ YAW_FILTER_S = 0.5
 """Time constant of the smoothing of both yaw rates (s)."""
 SPEED_TOLERANCE_M_S = 0.5
 SPEED_TOLERANCE_SHARE = 0.2
+SPEED_EXCESS_SHARE = 0.5
 SPEED_MIN_PROGRESS = 0.25
 
 
@@ -134,7 +138,8 @@ class Monitor:
         cap = lim.speed_max_m_s if lim.speed_max_m_s is not None else math.inf
         v_cmd = min(speed_cmd_m_s, cap)
         gap = v_cmd - speed_m_s
-        tol = max(SPEED_TOLERANCE_M_S, SPEED_TOLERANCE_SHARE * abs(v_cmd))
+        short_tol = max(SPEED_TOLERANCE_M_S, SPEED_TOLERANCE_SHARE * abs(v_cmd))
+        excess_tol = max(SPEED_TOLERANCE_M_S, SPEED_EXCESS_SHARE * abs(v_cmd))
         x = _Sample(
             t_s,
             dt,
@@ -142,7 +147,7 @@ class Monitor:
             math.copysign(1.0, yaw_cmd) * yaw_meas * dt if yaw_cmd != 0.0 else 0.0,
             v_cmd,
             speed_m_s,
-            1 if gap > tol else -1 if gap < -tol else 0,
+            1 if gap > short_tol else -1 if gap < -excess_tol else 0,
         )
         self.samples.append(x)
         self._add(x, 1)
@@ -175,7 +180,10 @@ class Monitor:
         s, n = self.samples, len(self.samples)
         cmd, meas = self._sums[3] / n, self._sums[4] / n
         mean_gap = cmd - meas
-        one_sign = self._sums[5] == n or self._sums[6] == n
         progress = (s[-1].speed_meas - s[0].speed_meas) * math.copysign(1.0, mean_gap)
-        ok = not (one_sign and progress < SPEED_MIN_PROGRESS * abs(mean_gap))
+        if self.failing["speed"]:
+            ok = max(self._sums[5], self._sums[6]) <= n / 2
+        else:
+            one_sign = self._sums[5] == n or self._sums[6] == n
+            ok = not (one_sign and progress < SPEED_MIN_PROGRESS * abs(mean_gap))
         return Verdict("speed", ok, cmd, meas, s[-1].t_s - s[0].t_s)

@@ -798,6 +798,19 @@ class GuidanceService:
     ) -> float:
         if autopilot is None or mission <= autopilot:
             return mission
+        if math.isinf(mission):  # nothing asked beyond it: said, not an alarm
+            log.warning(
+                "AUTOPILOT LIMIT: the mission sets no %s limit (%s); the autopilot allows "
+                "%g %s (%s): planning with %g %s",
+                what,
+                field_name,
+                autopilot,
+                unit,
+                source,
+                autopilot,
+                unit,
+            )
+            return autopilot
         log.error(
             "AUTOPILOT LIMIT: the mission allows a %s of %g %s (%s) but the autopilot allows "
             "%g %s (%s): planning with %g %s",
