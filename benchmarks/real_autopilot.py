@@ -369,7 +369,9 @@ def _mission_items(
                 m.target_system,
                 1,
                 seq,
-                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mav.MAV_FRAME_MISSION  # a DO_ command has no position (PX4 insists)
+                if cmd == mav.MAV_CMD_DO_CHANGE_SPEED
+                else mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                 cmd,
                 0,
                 1,
@@ -391,6 +393,25 @@ def _mission_items(
     for lat, lon in points:
         item(mav.MAV_CMD_NAV_WAYPOINT, lat, lon)
     return items
+
+
+def enter_mode(m: Any, params: tuple[float, float, float], tries: int = 10) -> bool:
+    """DO_SET_MODE until the heartbeat shows the mode (PX4 acknowledges AUTO.MISSION, then
+    refuses it while it is still checking a mission just uploaded)."""
+    want = int(params[1]) if params[2] == 0.0 else (int(params[1]) << 16) | (int(params[2]) << 24)
+    for _ in range(tries):
+        command(m, mav.MAV_CMD_DO_SET_MODE, *params)
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if hb is not None and hb.get_srcComponent() == 1 and hb.custom_mode == want:
+                return True
+    return False
+
+
+def last_statustext(m: Any) -> str:
+    msg = m.recv_match(type="STATUSTEXT", blocking=True, timeout=1.0)
+    return str(msg.text) if msg is not None else "(no message)"
 
 
 def upload(m: Any, items: list[Any]) -> None:
@@ -417,16 +438,21 @@ def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup
     m.setup_logfile(str(out / f"{name}_auto{spacing_m:g}.tlog"), mode="wb")
     t0 = time.monotonic()
     row = Row(v.key, name, f"AUTO, {spacing_m:g} m waypoints")
-    for msg_id in (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE):
+    for msg_id in (
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mav.MAVLINK_MSG_ID_ATTITUDE,
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    ):
         command(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 40_000)
-    command(m, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-    origin = m.recv_match(type="GPS_GLOBAL_ORIGIN", blocking=True, timeout=5)
     pos = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+    gpi = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
     att = m.recv_match(type="ATTITUDE", blocking=True, timeout=5)
-    if origin is None or pos is None or att is None:
-        row.note = "no origin or pose"
+    if pos is None or gpi is None or att is None:
+        row.note = "no pose"
         return row
-    home = Home(origin.latitude / 1e7, origin.longitude / 1e7, origin.altitude / 1e3)
+    # the vehicle stands still: its global and local positions name the same point, so
+    # local offsets from it project about it (no need for the EKF origin)
+    here = Home(gpi.lat / 1e7, gpi.lon / 1e7, gpi.alt / 1e3)
     s0 = sc.mission.vehicle.start
     rot = att.yaw - s0.heading_rad  # mission frame -> NED, about the start point
 
@@ -442,30 +468,31 @@ def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup
 
     path = sc.path
     marks = [*np.arange(0.0, path.length_m, spacing_m), path.length_m]
-    pts = [
-        from_ned(
-            home, *to_ned(float(np.interp(s, path.s, path.x)), float(np.interp(s, path.s, path.y)))
-        )
-        for s in marks
-    ]
+    pts = []
+    for s in marks:
+        n, e = to_ned(float(np.interp(s, path.s, path.x)), float(np.interp(s, path.s, path.y)))
+        pts.append(from_ned(here, n - pos.x, e - pos.y))
     speed = float(path.speed.max())
     items = _mission_items(m, v.autopilot, pts, speed)
     upload(m, items)
     auto = (1.0, 10.0, 0.0) if v.autopilot == "ardupilot" else (1.0, 4.0, 4.0)
-    if command(m, mav.MAV_CMD_DO_SET_MODE, *auto) != mav.MAV_RESULT_ACCEPTED:
-        row.note = "AUTO refused"
-        return row
     if command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) != mav.MAV_RESULT_ACCEPTED:
-        row.note = "arming refused"
+        row.note = "arming refused: " + last_statustext(m)
+        return row
+    if not enter_mode(m, auto):
+        row.note = "AUTO refused: " + last_statustext(m)
         return row
     last_seq = len(items) - 1
     track: list[tuple[float, float, float, float]] = []
     t_boot0: float | None = None
     limit_s = 3.0 * path.length_m / 1.0 + 60.0  # simulated seconds
     hb_wall = 0.0
+    texts = (out / "autopilot.log").open("w")
     while True:
         msg = m.recv_match(
-            type=["LOCAL_POSITION_NED", "MISSION_ITEM_REACHED"], blocking=True, timeout=1.0
+            type=["LOCAL_POSITION_NED", "MISSION_ITEM_REACHED", "STATUSTEXT"],
+            blocking=True,
+            timeout=1.0,
         )
         if time.monotonic() - hb_wall > 1.0:
             hb_wall = time.monotonic()
@@ -474,6 +501,9 @@ def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup
             if time.monotonic() - t0 > limit_s / speedup + 60:
                 row.note = "no telemetry"
                 break
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            texts.write(f"{msg.text}\n")
             continue
         if msg.get_type() == "MISSION_ITEM_REACHED":
             if msg.seq >= last_seq:
@@ -486,7 +516,14 @@ def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup
         if t - t_boot0 > limit_s:
             row.note = f"did not finish in {limit_s:.0f} s"
             break
+        if t - t_boot0 > 60.0 and math.hypot(xm - track[0][1], ym - track[0][2]) < 1.0:
+            row.note = "did not move in 60 s"
+            break
+    texts.close()
     command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+    if m.logfile is not None:
+        m.logfile.close()
+        m.logfile = None
     row.wall_s = time.monotonic() - t0
     if len(track) < 10:
         row.note = row.note or "no track"
@@ -636,7 +673,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         m.close()  # the TCP port is the user's now
                         row = fly_vfmav(v, name, meth, b, run_dir, args.speedup, ())
             except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
-                row = Row(v.key, name, meth, note=str(exc)[:120])
+                label = f"AUTO, {meth[4:]} m waypoints" if meth.startswith("auto") else meth.upper()
+                row = Row(v.key, name, label, note=str(exc)[:120])
             rows.append(row)
             say(
                 f"    peak {_f(row.peak_m)} m, RMS {_f(row.rms_m)} m, exit {row.exit_status}"

@@ -21,10 +21,18 @@ vehicle:
   # PX4's SIH Ackermann rover (airframe 10045): RO_SPEED_LIM 3 m/s, RO_ACCEL_LIM 3 m/s^2,
   # RO_YAW_RATE_LIM 180 deg/s
   limits: {speed_max_m_s: 3, accel_max_m_s2: 3, yaw_rate_max_rad_s: 3.14}
+# PX4's estimate on this rover: the heading is smooth but runs 0.03-0.13 rad off the track the
+# positions draw, the velocity's direction is right on average but scattered by 0.10-0.16 rad
+# (mostly at 0.05-0.2 Hz): the course filter takes the heading plus the 20 s mean of course
+# minus heading (raw course, k 1.5, c sqrt(1.5): 0.89 / 0.30 m; filtered: 0.42 / 0.14 m);
+# and a drag at half the critical damping lets less of the velocity's scatter into the
+# lateral force (k 1.5, c 2 sqrt(1.5): 0.67 / 0.22 m; c sqrt(1.5): 0.39-0.42 / 0.14 m;
+# k 3, c sqrt(3): 0.33 / 0.11 m). Measured through `make real`'s PX4 SIH rover.
 guidance:
   law: vf
-  k: 1.5
-  c: 2*sqrt(1.5)
+  k: 3
+  c: sqrt(3)
+  course_filter_s: 20
   centripetal: true
   feedforward: reference-acceleration
   nlgl: {l1_m: 15}

@@ -662,7 +662,8 @@ class GuidanceService:
         )
         near = getattr(self, "_nearest", math.inf)
         obs = f"nearest obstacle {near:.1f} m" if math.isfinite(near) else "no obstacle seen"
-        dropped = sum(p.stats.bad_frames for p in self.parsers.values())
+        unknown = sum(p.stats.by_reason.get("unknown_id", 0) for p in self.parsers.values())
+        dropped = sum(p.stats.bad_frames for p in self.parsers.values()) - unknown
         foreign = sum(tel.counters.foreign.values())
         signing = ""
         if self.opt.signing is not None:
@@ -675,7 +676,8 @@ class GuidanceService:
         return (
             f"[{self.phase}] {mode} {'armed' if tel.armed else 'disarmed'} | {link} | "
             f"t {self.mission_t:.1f}/{self.scenario.duration_s:.0f} s | {err} | {obs} | "
-            f"dropped {dropped} frames{signing}, {foreign} foreign, "
+            f"dropped {dropped} frames{signing}, {unknown} of ids not in the dialect, "
+            f"{foreign} foreign, "
             f"{tel.counters.out_of_order} out of order"
         )
 
