@@ -306,9 +306,11 @@ def cross_track_rows(
     }
 
 
-def fly_vfmav(
-    v: Vehicle, name: str, law: str, b: Booted, out: Path, speedup: float, extra: Sequence[str]
-) -> Row:
+def fly_vfmav(v: Vehicle, name: str, method: str, b: Booted, out: Path, speedup: float) -> Row:
+    """``vfmav run`` as a user runs it; ``method``: vf, nlgl, or vf-yaw-rate (VF sent in the
+    yaw-rate form whatever the autopilot)."""
+    law = "nlgl" if method == "nlgl" else "vf"
+    extra = ["--setpoint-form", "yaw-rate"] if method == "vf-yaw-rate" else []
     sc = scenario_of(name)
     out.mkdir(parents=True, exist_ok=True)
     cmd = [
@@ -334,7 +336,8 @@ def fly_vfmav(
     timeout = sc.duration_s / speedup * 3 + 120
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     (out / "vfmav.log").write_text(r.stderr)
-    row = Row(v.key, name, "VF" if law == "vf" else law.upper(), exit_status=str(r.returncode))
+    label = {"vf": "VF", "nlgl": "NLGL", "vf-yaw-rate": "VF, yaw-rate form"}[method]
+    row = Row(v.key, name, label, exit_status=str(r.returncode))
     row.wall_s = time.monotonic() - t0
     row.warnings = sorted({w for w in LOUD if w in r.stderr})
     last = r.stdout.strip().splitlines()
@@ -622,12 +625,16 @@ def table(rows: list[Row]) -> str:
 
 
 def plan(v: Vehicle) -> list[tuple[str, str]]:
-    """(mission, method) of one vehicle: VF and NLGL on each mission, AUTO on the paths."""
+    """(mission, method) of one vehicle: VF and NLGL on each mission, AUTO on the paths;
+    on PX4 also VF in ArduPilot's yaw-rate form, which PX4's rover ignores (the monitor's
+    case)."""
     out = []
     for name in v.missions:
         out += [(name, "vf"), (name, "nlgl")]
         if scenario_of(name).trajectory is None:
             out += [(name, "auto5"), (name, "auto20")]
+    if v.autopilot == "px4":
+        out.append((v.missions[0], "vf-yaw-rate"))
     return out
 
 
@@ -636,7 +643,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "out" / "real")
     p.add_argument("--speedup", type=float, default=5.0, help="the SITLs' speed-up")
     p.add_argument("--only", action="append", default=[], help="vehicle keys to fly")
-    p.add_argument("--methods", default="vf,nlgl,auto5,auto20", help="comma-separated")
+    p.add_argument("--methods", default="vf,nlgl,auto5,auto20,vf-yaw-rate", help="comma-separated")
     args = p.parse_args(argv)
     roots = {"ardupilot": os.environ.get("ARDUPILOT_ROOT"), "px4": os.environ.get("PX4_ROOT")}
     for kind, var in (("ardupilot", "ARDUPILOT_ROOT"), ("px4", "PX4_ROOT")):
@@ -671,7 +678,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         row = fly_auto(v, name, float(meth[4:]), m_link, run_dir, args.speedup)
                     else:
                         m.close()  # the TCP port is the user's now
-                        row = fly_vfmav(v, name, meth, b, run_dir, args.speedup, ())
+                        row = fly_vfmav(v, name, meth, b, run_dir, args.speedup)
             except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
                 label = f"AUTO, {meth[4:]} m waypoints" if meth.startswith("auto") else meth.upper()
                 row = Row(v.key, name, label, note=str(exc)[:120])

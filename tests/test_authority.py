@@ -163,6 +163,7 @@ def test_ardupilot_limits_from_its_parameters() -> None:
     assert car.lateral_accel_max_m_s2 == pytest.approx(5.884, abs=1e-3)
     assert car.skid_steer is False and car.turn_radius_min_m == 0.9
     assert car.yaw_rate_possible(0.0) == 0.0  # a car does not turn where it stands
+    assert car.yaw_rate_possible(0.1) == 0.0  # nor creeping at the speed of velocity noise
     assert car.yaw_rate_possible(0.9) == pytest.approx(1.0)
     assert "WP_SPEED 5" in car.describe() and "car-like" in car.describe()
     skid = ardupilot_limits({"WP_SPEED": 3.0, "SERVO1_FUNCTION": 73.0, "SERVO3_FUNCTION": 74.0})

@@ -40,6 +40,10 @@ PX4_DEFAULT_YAW_P = 5.0
 ARDUPILOT_SKID_FUNCTIONS = (73, 74)
 """SERVOn_FUNCTION ThrottleLeft / ThrottleRight: ArduPilot Rover is skid-steered."""
 ARDUPILOT_SERVOS = tuple(f"SERVO{i}_FUNCTION" for i in range(1, 9))
+CAR_STANDSTILL_M_S = 0.2
+"""Below this measured speed a car is taken to stand still (no turn possible): velocity
+noise makes a standing car seem to creep, and PX4 zeroes an Ackermann rover's steering below
+RO_SPEED_TH (0.1 m/s by default)."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +71,7 @@ class AutopilotLimits:
             w = min(w, self.lateral_accel_max_m_s2 / v)
         radius = self.turn_radius_min_m
         if not self.skid_steer and radius is not None and radius > 0.0:
-            w = min(w, v / radius)
+            w = min(w, v / radius if v >= CAR_STANDSTILL_M_S else 0.0)
         return w
 
     def describe(self) -> str:
