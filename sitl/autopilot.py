@@ -444,6 +444,7 @@ class Autopilot:
             "yaw_rate_max": lim.yaw_rate_max_rad_s,
             "speed_tau": lags.speed_tau_s,
             "yaw_rate_tau": lags.yaw_rate_tau_s,
+            "yaw_accel_max": self.vehicle.inner.yaw_accel_max_rad_s2,
             "guided_timeout": self.guided_timeout_s,
             "position_noise": n.position_noise_m,
             "velocity_noise": n.velocity_noise_m_s,
@@ -472,6 +473,9 @@ class Autopilot:
             lags = replace(lags, speed_tau_s=value)
         elif key == "yaw_rate_tau":
             lags = replace(lags, yaw_rate_tau_s=value)
+        elif key == "yaw_accel_max":
+            inner = replace(self.vehicle.inner, yaw_accel_max_rad_s2=value or math.inf)
+            self.vehicle = replace(self.vehicle, inner=inner)
         elif key == "guided_timeout":
             self.guided_timeout_s = max(value, 0.1)
         elif key == "position_noise":

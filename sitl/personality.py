@@ -113,6 +113,9 @@ class ArduPilotRover(Personality):
     params: ClassVar[dict[str, Param]] = {
         "WP_SPEED": Param("speed limit (m/s)", "speed_max"),
         "ATC_ACCEL_MAX": Param("acceleration limit (m/s^2)", "accel_max"),
+        "ATC_STR_ACC_MAX": Param(
+            "yaw-rate slew limit (deg/s^2); 0: none", "yaw_accel_max", math.degrees(1.0)
+        ),
         "ATC_TURN_MAX_G": Param("lateral acceleration limit (g); 0: none (a unicycle)", fixed=0.0),
         "TURN_RADIUS": Param("least turn radius (m); 0: pivots (a unicycle)", fixed=0.0),
         "GUID_TIMEOUT": Param("stop after this long without a setpoint (s)", "guided_timeout"),
@@ -163,6 +166,9 @@ class PX4Rover(Personality):
         "RO_SPEED_LIM": Param("speed limit (m/s)", "speed_max"),
         "RO_ACCEL_LIM": Param("acceleration limit (m/s^2)", "accel_max"),
         "RO_YAW_RATE_LIM": Param("yaw-rate limit (deg/s)", "yaw_rate_max", math.degrees(1.0)),
+        "RO_YAW_ACCEL_LIM": Param(
+            "yaw-rate slew limit (deg/s^2); 0: none", "yaw_accel_max", math.degrees(1.0)
+        ),
         "RO_YAW_P": Param("heading loop gain (1/s)", fixed=PX4_YAW_P),
         "RA_WHEEL_BASE": Param("wheel base (m)", fixed=0.321),
         "RA_MAX_STR_ANG": Param(
@@ -189,7 +195,7 @@ class PX4Rover(Personality):
                 return ""  # position control: not modelled
             vn, ve = vx, vy
         else:
-            return f"{name} coordinate frame {frame} unsupported"
+            return f"{name} frame {frame} unsupported"  # PX4 says "coordinate frame": 50 chars
         if not (math.isfinite(vn) and math.isfinite(ve)):
             return ""
         return Target(math.hypot(vn, ve), 0.0, math.atan2(ve, vn))

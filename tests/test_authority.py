@@ -267,3 +267,27 @@ def test_a_speed_loop_running_a_third_fast_is_mistuned_one_at_its_own_speed_is_n
     # a vehicle driving at 5 m/s whatever it is told (2 m/s) is
     verdicts = drive(Monitor(3.0, AutopilotLimits()), 8.0, 0.0, 0.0, 2.0, 5.0)
     assert [(v.channel, v.following) for _, v in verdicts] == [("speed", False)]
+
+
+def test_a_command_flipping_faster_than_the_yaw_loop_may_slew_is_not_disobedience() -> None:
+    # GIVEN a command flipping between +-1.2 rad/s every 0.6 s (an obstacle's side changing)
+    # and a vehicle whose yaw rate slews at 2.09 rad/s^2 (ATC_STR_ACC_MAX 120) 0.1 s late
+    slew = math.radians(120.0)
+
+    def cmd(t: float) -> float:
+        return 1.2 if int(t / 0.6) % 2 == 0 else -1.2
+
+    state = {"w": 0.0}
+
+    def meas(t: float) -> float:
+        target = cmd(max(0.0, t - 0.1))
+        step = slew / RATE_HZ
+        state["w"] += max(-step, min(step, target - state["w"]))
+        return state["w"]
+
+    known = AutopilotLimits(yaw_accel_max_rad_s2=slew)
+    assert drive(Monitor(3.0, known, yaw_lag_s=0.15), 12.0, cmd, meas) == []
+    # not knowing the slew limit, the same vehicle looks as if it did not follow
+    state["w"] = 0.0
+    verdicts = drive(Monitor(3.0, AutopilotLimits(), yaw_lag_s=0.15), 12.0, cmd, meas)
+    assert [v.channel for _, v in verdicts][:1] == ["yaw rate"]

@@ -25,16 +25,26 @@ def px4_mode(m: Any, main: int, sub: int = 0) -> int:
     return command(m, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
 
 
+TEXTS: list[str] = []
+"""Every STATUSTEXT the tests' streams have seen."""
+
+
 def stream(m: Any, seconds: float, vx: float, vy: float, mask: int = VELOCITY_ONLY) -> Any:
-    """Setpoints in the body frame at 20 Hz for ``seconds``; the last ATTITUDE seen."""
+    """Setpoints in the body frame at 20 Hz for ``seconds``; the last ATTITUDE seen (and every
+    STATUSTEXT kept in :data:`TEXTS`)."""
     end = time.monotonic() + seconds
     att = None
     while time.monotonic() < end:
         m.mav.set_position_target_local_ned_send(
             0, 1, 1, mav.MAV_FRAME_BODY_NED, mask, 0, 0, 0, vx, vy, 0, 0, 0, 0, 0, 0.5
         )
-        msg = m.recv_match(type="ATTITUDE", blocking=True, timeout=0.05)
-        att = msg or att
+        step = time.monotonic() + 0.05
+        while (left := step - time.monotonic()) > 0:
+            msg = m.recv_match(type=["ATTITUDE", "STATUSTEXT"], blocking=True, timeout=left)
+            if msg is not None and msg.get_type() == "STATUSTEXT":
+                TEXTS.append(str(msg.text))
+            elif msg is not None:
+                att = msg
     return att
 
 
@@ -47,8 +57,8 @@ def test_px4_personality_heartbeat_offboard_rules_and_bearing_steering() -> None
         # OFFBOARD without a setpoint stream is refused
         assert px4_mode(m, 6) == mav.MAV_RESULT_DENIED
         # a body-frame velocity with a VX ignore bit is no velocity at all ("invalid")
-        stream(m, 0.3, 2.0, 0.0, mask=VELOCITY_ONLY | 0b1000)
-        assert recv(m, "STATUSTEXT", 3.0, text="SET_POSITION_TARGET_LOCAL_NED invalid")
+        stream(m, 0.5, 2.0, 0.0, mask=VELOCITY_ONLY | 0b1000)
+        assert "SET_POSITION_TARGET_LOCAL_NED invalid" in TEXTS
         # after streaming for more than a second, OFFBOARD and arming are accepted
         stream(m, 1.5, 0.0, 0.0)
         assert px4_mode(m, 6) == mav.MAV_RESULT_ACCEPTED
@@ -68,7 +78,7 @@ def test_px4_personality_heartbeat_offboard_rules_and_bearing_steering() -> None
             m,
             "STATUSTEXT",
             3.0,
-            text="SET_POSITION_TARGET_LOCAL_NED coordinate frame 9 unsupported",
+            text="SET_POSITION_TARGET_LOCAL_NED frame 9 unsupported",
         )
         # offboard lost for COM_OF_LOSS_T (1 s): the failsafe holds in AUTO.LOITER
         end = time.monotonic() + 5.0
@@ -81,8 +91,11 @@ def test_px4_personality_heartbeat_offboard_rules_and_bearing_steering() -> None
         m.close()
 
 
-def test_px4_serves_its_rover_parameters_under_px4_names() -> None:
-    with sitl("--autopilot", "px4", "--set", "vehicle.limits.speed_max_m_s=3") as s:
+def test_px4_serves_its_rover_parameters_under_px4_names(tmp_path: Path) -> None:
+    mission = write(tmp_path, "m.yaml", TRAJECTORY)
+    with sitl(
+        "--autopilot", "px4", "--mission", mission, "--set", "vehicle.limits.speed_max_m_s=3"
+    ) as s:
         m = connect(s.tcp())
         got = {}
         for name in ("RO_SPEED_LIM", "RO_YAW_P", "COM_OF_LOSS_T"):

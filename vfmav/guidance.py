@@ -29,6 +29,11 @@ from vfmav.reference import (
 )
 from vfmav.world import Circle, Obstacle, Polygon, Scanner, World
 
+STOP_DECEL_SHARE = 0.5
+"""An open path's reference brakes to its end at this share of the vehicle's acceleration
+limit: braking at the whole of it leaves a lagged speed loop no margin (rover_waypoints, speed
+lag 0.4 s, 1 m/s^2: it stopped 2.0 m past the end; at half, 0.38 m, lockstep demo)."""
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -129,7 +134,7 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         )
     vehicle = build_vehicle(m)
     if r.mode == "path":  # brake to a stop at the end of an open path
-        path = path.with_stop_at_end(vehicle.limits.accel_max_m_s2)
+        path = path.with_stop_at_end(STOP_DECEL_SHARE * vehicle.limits.accel_max_m_s2)
     s = m.vehicle.start
     g = m.guidance
     a = m.avoidance

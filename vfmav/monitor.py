@@ -6,9 +6,15 @@ measured forward speed and ATTITUDE's yaw rate). Over a sliding window of ``wind
 
 * yaw rate: the command is first cut to what the autopilot's limits allow at the measured
   speed (:meth:`~vfmav.mavlink.autopilot.AutopilotLimits.yaw_rate_possible`: its yaw-rate and
-  lateral-acceleration limits and, for a car, no turn without speed); command and measured
-  rate are then smoothed alike (first order, :data:`YAW_FILTER_S`), so the step-to-step
-  jitter a noisy pose puts on the command, which no inner loop follows nor needs to, weighs
+  lateral-acceleration limits and, for a car, no turn without speed), slewed at its yaw
+  acceleration limit (ATC_STR_ACC_MAX, RO_YAW_ACCEL_LIM: the autopilot itself slews its
+  setpoint so, and a command flipping sides faster is not followed by design) and delayed by
+  the yaw
+  loop's lag (``yaw_lag_s``, the mission's ``guidance.yaw_lead_s``: a command that changes
+  sides twice a second, as an obstacle's can, is met a fifth of a second late by any inner
+  loop); command and measured rate are then smoothed alike (first order,
+  :data:`YAW_FILTER_S`), so the step-to-step jitter a noisy pose puts on the command, which
+  no inner loop follows nor needs to, weighs
   nothing. When the mean size of the smoothed command is at least
   :data:`YAW_MIN_RATE_RAD_S`, the vehicle must turn at least :data:`YAW_MIN_SHARE` of it in
   the commanded direction (the smoothed measured rate projected on the command's sign,
@@ -88,9 +94,13 @@ class _Sample:
 class Monitor:
     """Running sums over the window, so a step costs the same whatever the window."""
 
-    def __init__(self, window_s: float, limits: AutopilotLimits) -> None:
+    def __init__(self, window_s: float, limits: AutopilotLimits, yaw_lag_s: float = 0.0) -> None:
         self.window_s = window_s
         self.limits = limits
+        self.yaw_lag_s = yaw_lag_s
+        self._slewed: float | None = None
+        self._late: collections.deque[tuple[float, float]] = collections.deque()
+        """(time, cut yaw command) within the lag: what the vehicle is answering now."""
         self.samples: collections.deque[_Sample] = collections.deque()
         self.failing: dict[str, bool] = {"yaw rate": False, "speed": False}
         self.episodes: dict[str, int] = {"yaw rate": 0, "speed": 0}
@@ -105,6 +115,8 @@ class Monitor:
         self._last_t = None
         self._sums = [0.0, 0.0, 0.0, 0.0, 0.0, 0, 0]
         self._yaw_cmd = self._yaw_meas = 0.0
+        self._slewed = None
+        self._late.clear()
 
     def _add(self, x: _Sample, sign: int) -> None:
         sums = self._sums
@@ -131,6 +143,19 @@ class Monitor:
         lim = self.limits
         possible = lim.yaw_rate_possible(speed_m_s)
         cut = max(-possible, min(possible, yaw_rate_cmd_rad_s))
+        slew = lim.yaw_accel_max_rad_s2
+        if self._slewed is None:
+            self._slewed = yaw_rate_rad_s  # from where the vehicle is
+        if slew is None:
+            self._slewed = cut
+        else:
+            step = slew * dt
+            self._slewed += max(-step, min(step, cut - self._slewed))
+        late = self._late
+        late.append((t_s, self._slewed))
+        while len(late) > 1 and late[1][0] <= t_s - self.yaw_lag_s:
+            late.popleft()
+        cut = late[0][1]  # the command of a lag ago (the oldest held, at the start)
         a = dt / (YAW_FILTER_S + dt)  # both filters start from rest
         self._yaw_cmd += a * (cut - self._yaw_cmd)
         self._yaw_meas += a * (yaw_rate_rad_s - self._yaw_meas)

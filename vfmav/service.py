@@ -923,7 +923,11 @@ class GuidanceService:
         await self._configure()
         await self._read_limits()
         self.guidance = Guidance(self.scenario)
-        self.monitor = Monitor(self.mission.service.not_following_s, self.autopilot_limits)
+        self.monitor = Monitor(
+            self.mission.service.not_following_s,
+            self.autopilot_limits,
+            self.mission.guidance.yaw_lead_s,
+        )
         self.world = self.scenario.world
         await self._engage()
         recover = asyncio.create_task(self._recover())

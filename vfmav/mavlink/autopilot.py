@@ -55,6 +55,7 @@ class AutopilotLimits:
     speed_max_m_s: float | None = None
     accel_max_m_s2: float | None = None
     yaw_rate_max_rad_s: float | None = None
+    yaw_accel_max_rad_s2: float | None = None
     lateral_accel_max_m_s2: float | None = None
     turn_radius_min_m: float | None = None
     skid_steer: bool | None = None
@@ -89,17 +90,21 @@ def _note(sources: dict[str, str], key: str, name: str, value: float) -> None:
 
 def ardupilot_limits(values: dict[str, float]) -> AutopilotLimits:
     """Rover's GUIDED limits: WP_SPEED caps the speed, ATC_ACCEL_MAX the acceleration,
-    ATC_TURN_MAX_G the lateral acceleration; TURN_RADIUS is the car's least turn radius; a
+    ATC_STR_ACC_MAX (deg/s^2) how fast the yaw rate may change, ATC_TURN_MAX_G the lateral
+    acceleration; TURN_RADIUS is the car's least turn radius; a
     ThrottleLeft/Right output function means skid steering."""
     src: dict[str, str] = {}
     speed = _positive(values, "WP_SPEED")
     accel = _positive(values, "ATC_ACCEL_MAX")
+    slew_deg = _positive(values, "ATC_STR_ACC_MAX")
     g = _positive(values, "ATC_TURN_MAX_G")
     radius = values.get("TURN_RADIUS")
     if speed is not None:
         _note(src, "speed_max_m_s", "WP_SPEED", speed)
     if accel is not None:
         _note(src, "accel_max_m_s2", "ATC_ACCEL_MAX", accel)
+    if slew_deg is not None:
+        _note(src, "yaw_accel_max_rad_s2", "ATC_STR_ACC_MAX", slew_deg)
     if g is not None:
         _note(src, "lateral_accel_max_m_s2", "ATC_TURN_MAX_G", g)
     if radius is not None:
@@ -111,6 +116,7 @@ def ardupilot_limits(values: dict[str, float]) -> AutopilotLimits:
     return AutopilotLimits(
         speed_max_m_s=speed,
         accel_max_m_s2=accel,
+        yaw_accel_max_rad_s2=math.radians(slew_deg) if slew_deg is not None else None,
         lateral_accel_max_m_s2=g * STANDARD_GRAVITY_M_S2 if g is not None else None,
         turn_radius_min_m=radius if radius is not None and radius >= 0.0 else None,
         skid_steer=skid,
@@ -119,13 +125,15 @@ def ardupilot_limits(values: dict[str, float]) -> AutopilotLimits:
 
 
 def px4_limits(values: dict[str, float]) -> AutopilotLimits:
-    """PX4 rover limits: RO_SPEED_LIM, RO_ACCEL_LIM, RO_YAW_RATE_LIM (deg/s); an Ackermann
+    """PX4 rover limits: RO_SPEED_LIM, RO_ACCEL_LIM, RO_YAW_RATE_LIM (deg/s),
+    RO_YAW_ACCEL_LIM (deg/s^2); an Ackermann
     rover's least turn radius is RA_WHEEL_BASE / tan(RA_MAX_STR_ANG); RO_YAW_P is its
     heading loop's gain (the bearing form's horizon)."""
     src: dict[str, str] = {}
     speed = _positive(values, "RO_SPEED_LIM")
     accel = _positive(values, "RO_ACCEL_LIM")
     rate_deg = _positive(values, "RO_YAW_RATE_LIM")
+    slew_deg = _positive(values, "RO_YAW_ACCEL_LIM")
     yaw_p = _positive(values, "RO_YAW_P")
     base = _positive(values, "RA_WHEEL_BASE")
     steer = _positive(values, "RA_MAX_STR_ANG")
@@ -133,6 +141,7 @@ def px4_limits(values: dict[str, float]) -> AutopilotLimits:
         ("speed_max_m_s", "RO_SPEED_LIM", speed),
         ("accel_max_m_s2", "RO_ACCEL_LIM", accel),
         ("yaw_rate_max_rad_s", "RO_YAW_RATE_LIM", rate_deg),
+        ("yaw_accel_max_rad_s2", "RO_YAW_ACCEL_LIM", slew_deg),
         ("yaw_p", "RO_YAW_P", yaw_p),
     ):
         if value is not None:
@@ -145,6 +154,7 @@ def px4_limits(values: dict[str, float]) -> AutopilotLimits:
         speed_max_m_s=speed,
         accel_max_m_s2=accel,
         yaw_rate_max_rad_s=math.radians(rate_deg) if rate_deg is not None else None,
+        yaw_accel_max_rad_s2=math.radians(slew_deg) if slew_deg is not None else None,
         turn_radius_min_m=radius,
         skid_steer=False if radius is not None else None,
         yaw_p=yaw_p,
@@ -223,7 +233,14 @@ ARDUPILOT = Profile(
     manual_mode=0,
     prestream_s=0.2,
     min_rate_hz=5.0,
-    params=("WP_SPEED", "ATC_ACCEL_MAX", "ATC_TURN_MAX_G", "TURN_RADIUS", *ARDUPILOT_SERVOS),
+    params=(
+        "WP_SPEED",
+        "ATC_ACCEL_MAX",
+        "ATC_STR_ACC_MAX",
+        "ATC_TURN_MAX_G",
+        "TURN_RADIUS",
+        *ARDUPILOT_SERVOS,
+    ),
     setpoint_form="yaw-rate",
 )
 PX4 = Profile(
@@ -237,6 +254,7 @@ PX4 = Profile(
         "RO_SPEED_LIM",
         "RO_ACCEL_LIM",
         "RO_YAW_RATE_LIM",
+        "RO_YAW_ACCEL_LIM",
         "RO_YAW_P",
         "RA_WHEEL_BASE",
         "RA_MAX_STR_ANG",
