@@ -745,29 +745,20 @@ class GuidanceService:
                 lim.turn_radius_min_m,
             )
         mine = self.scenario.vehicle.limits
-        speed_max = self._plan_with(
-            "speed",
-            mine.speed_max_m_s,
-            lim.speed_max_m_s,
-            "m/s",
-            "vehicle.limits.speed_max_m_s",
-            lim.sources.get("speed_max_m_s"),
-        )
-        accel_max = self._plan_with(
-            "acceleration",
-            mine.accel_max_m_s2,
-            lim.accel_max_m_s2,
-            "m/s^2",
-            "vehicle.limits.accel_max_m_s2",
-            lim.sources.get("accel_max_m_s2"),
-        )
-        yaw_max = self._plan_with(
-            "yaw rate",
-            mine.yaw_rate_max_rad_s,
-            lim.yaw_rate_max_rad_s,
-            "rad/s",
-            "vehicle.limits.yaw_rate_max_rad_s",
-            lim.sources.get("yaw_rate_max_rad_s"),
+        speed_max, accel_max, yaw_max = (
+            self._plan_with(
+                what,
+                getattr(mine, key),
+                getattr(lim, key),
+                unit,
+                f"vehicle.limits.{key}",
+                lim.sources.get(key),
+            )
+            for what, key, unit in (
+                ("speed", "speed_max_m_s", "m/s"),
+                ("acceleration", "accel_max_m_s2", "m/s^2"),
+                ("yaw rate", "yaw_rate_max_rad_s", "rad/s"),
+            )
         )
         planned = Limits(mine.speed_min_m_s, speed_max, yaw_max, accel_max)
         if planned != mine:
@@ -800,32 +791,26 @@ class GuidanceService:
     ) -> float:
         if autopilot is None or mission <= autopilot:
             return mission
+        given = source or "?"
+        plan = f"the autopilot allows {autopilot:g} {unit} ({given}): planning with {autopilot:g}"
         if math.isinf(mission):  # nothing asked beyond it: said, not an alarm
             log.warning(
-                "AUTOPILOT LIMIT: the mission sets no %s limit (%s); the autopilot allows "
-                "%g %s (%s): planning with %g %s",
+                "AUTOPILOT LIMIT: the mission sets no %s limit (%s); %s %s",
                 what,
                 field_name,
-                autopilot,
-                unit,
-                source,
-                autopilot,
+                plan,
                 unit,
             )
-            return autopilot
-        log.error(
-            "AUTOPILOT LIMIT: the mission allows a %s of %g %s (%s) but the autopilot allows "
-            "%g %s (%s): planning with %g %s",
-            what,
-            mission,
-            unit,
-            field_name,
-            autopilot,
-            unit,
-            source,
-            autopilot,
-            unit,
-        )
+        else:
+            log.error(
+                "AUTOPILOT LIMIT: the mission allows a %s of %g %s (%s) but %s %s",
+                what,
+                mission,
+                unit,
+                field_name,
+                plan,
+                unit,
+            )
         return autopilot
 
     async def _get_home(self) -> None:

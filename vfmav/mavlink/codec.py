@@ -377,6 +377,33 @@ def distance_sensor_point(msg: Message) -> tuple[float, float] | None:
     return d / 100.0, bearing
 
 
+def _setpoint_body(
+    codec: Codec,
+    time_boot_ms: int,
+    target: tuple[int, int],
+    type_mask: int,
+    vx_m_s: float,
+    vy_m_s: float,
+    yaw_rate_rad_s: float,
+) -> Message:
+    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED: a body velocity (vz = 0) and a
+    yaw rate; position, acceleration and yaw zero (the mask says what is read)."""
+    zero = 0.0
+    return codec.mav.set_position_target_local_ned_encode(
+        time_boot_ms,
+        *target,
+        MAV_FRAME_BODY_NED,
+        type_mask,
+        *(zero, zero, zero),
+        vx_m_s,
+        vy_m_s,
+        zero,
+        *(zero, zero, zero),
+        zero,
+        yaw_rate_rad_s,
+    )
+
+
 def setpoint_body_velocity(
     codec: Codec,
     time_boot_ms: int,
@@ -387,21 +414,12 @@ def setpoint_body_velocity(
 ) -> Message:
     """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED, type_mask 1479: vx = forward
     speed, vy = vz = 0, yaw_rate (rad/s, positive = right)."""
-    return codec.mav.set_position_target_local_ned_encode(
+    return _setpoint_body(
+        codec,
         time_boot_ms,
-        target_system,
-        target_component,
-        MAV_FRAME_BODY_NED,
+        (target_system, target_component),
         TYPE_MASK_VELOCITY_YAW_RATE,
-        0.0,
-        0.0,
-        0.0,
         speed_m_s,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
         0.0,
         yaw_rate_rad_s,
     )
@@ -424,22 +442,13 @@ def setpoint_body_bearing(
     """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED, type_mask 3527: a velocity of
     ``speed_m_s`` pointing ``bearing_rad`` from the nose (positive = right), vz = 0, yaw and
     yaw rate ignored (the bearing form of :mod:`vfmav.mavlink.autopilot`)."""
-    return codec.mav.set_position_target_local_ned_encode(
+    return _setpoint_body(
+        codec,
         time_boot_ms,
-        target_system,
-        target_component,
-        MAV_FRAME_BODY_NED,
+        (target_system, target_component),
         TYPE_MASK_VELOCITY_ONLY,
-        0.0,
-        0.0,
-        0.0,
         speed_m_s * math.cos(bearing_rad),
         speed_m_s * math.sin(bearing_rad),
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
         0.0,
     )
 
