@@ -5,21 +5,20 @@ Each guidance step gives the commanded speed and yaw rate and what the vehicle d
 measured forward speed and ATTITUDE's yaw rate). Over a sliding window of ``window_s``:
 
 * yaw rate: the command is first cut to what the autopilot's limits allow at the measured
-  speed (:meth:`~vfmav.mavlink.autopilot.AutopilotLimits.yaw_rate_possible`: its yaw-rate and
-  lateral-acceleration limits and, for a car, no turn without speed), slewed at its yaw
+  speed (:meth:`~vfmav.mavlink.autopilot.AutopilotLimits.yaw_rate_possible`: its yaw-rate
+  and lateral-acceleration limits and, for a car, no turn without speed), slewed at its yaw
   acceleration limit (ATC_STR_ACC_MAX, RO_YAW_ACCEL_LIM: the autopilot itself slews its
   setpoint so, and a command flipping sides faster is not followed by design) and delayed by
-  the yaw
-  loop's lag (``yaw_lag_s``, the mission's ``guidance.yaw_lead_s``: a command that changes
-  sides twice a second, as an obstacle's can, is met a fifth of a second late by any inner
-  loop); command and measured rate are then smoothed alike (first order,
-  :data:`YAW_FILTER_S`), so the step-to-step jitter a noisy pose puts on the command, which
-  no inner loop follows nor needs to, weighs
-  nothing. When the mean size of the smoothed command is at least
-  :data:`YAW_MIN_RATE_RAD_S`, the vehicle must turn at least :data:`YAW_MIN_SHARE` of it in
-  the commanded direction (the smoothed measured rate projected on the command's sign,
-  integrated). Integrals over seconds are blind to the inner loops' tenths of a second of
-  lag, and a vehicle that ignores the channel turns ~0 of it.
+  the yaw loop's lag (``yaw_lag_s``: the mission's ``guidance.yaw_lead_s`` in the autopilot
+  form, none in the paper's: a command that changes sides twice a second, as an obstacle's
+  can, is met a fifth of a second late by a real inner loop); command and measured rate are
+  then smoothed alike (first order, :data:`YAW_FILTER_S`), so the step-to-step jitter a
+  noisy pose puts on the command, which no inner loop follows nor needs to, weighs nothing.
+  When the mean size of the smoothed command is at least :data:`YAW_MIN_RATE_RAD_S`, the
+  vehicle must turn at least :data:`YAW_MIN_SHARE` of it in the commanded direction (the
+  smoothed measured rate projected on the command's sign, integrated). Integrals over
+  seconds are blind to the inner loops' tenths of a second of lag, and a vehicle that
+  ignores the channel turns ~0 of it.
 * speed: the command is cut to the autopilot's speed cap. Not following is a shortfall of
   more than :data:`SPEED_TOLERANCE_M_S` or :data:`SPEED_TOLERANCE_SHARE` of the command (or
   an excess of more than that or :data:`SPEED_EXCESS_SHARE`: a speed loop that runs a

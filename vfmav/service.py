@@ -908,10 +908,11 @@ class GuidanceService:
         await self._configure()
         await self._read_limits()
         self.guidance = Guidance(self.scenario)
-        self.monitor = Monitor(
+        g = self.mission.guidance
+        self.monitor = Monitor(  # the yaw lead is the autopilot form's estimate of the yaw lag
             self.mission.service.not_following_s,
             self.autopilot_limits,
-            self.mission.guidance.yaw_lead_s,
+            g.yaw_lead_s if g.form == "autopilot" else 0.0,
         )
         self.world = self.scenario.world
         await self._engage()
