@@ -105,8 +105,8 @@ def test_a_yaw_rate_beyond_the_lateral_acceleration_limit_is_judged_at_the_limit
     lim = AutopilotLimits(lateral_accel_max_m_s2=0.6 * 9.80665)
     assert lim.yaw_rate_possible(5.0) == pytest.approx(1.177, abs=1e-3)
     assert drive(Monitor(3.0, lim), 10.0, 2.0, 1.0, speed_cmd=5.0, speed_meas=5.0) == []
-    # without the limit known, turning half of what is asked is not following
-    verdicts = drive(Monitor(3.0, AutopilotLimits()), 10.0, 2.0, 0.9, 5.0, 5.0)
+    # without the limit known, turning a third of what is asked is not following
+    verdicts = drive(Monitor(3.0, AutopilotLimits()), 10.0, 2.0, 0.6, 5.0, 5.0)
     assert [v.channel for _, v in verdicts] == ["yaw rate"]
 
 
@@ -114,8 +114,8 @@ def test_the_yaw_channel_recovers_with_hysteresis() -> None:
     mon = Monitor(3.0, AutopilotLimits())
     first = drive(mon, 6.0, 0.3, 0.0)
     assert [v.following for _, v in first] == [False]
-    # at 60% of the rate (above the 50% threshold, below the 75% to recover) it stays failing
-    assert drive(mon, 6.0, 0.3, 0.6 * 0.3, t0=6.0) == []
+    # at 55% of the rate (above the 40% threshold, below the 70% to recover) it stays failing
+    assert drive(mon, 6.0, 0.3, 0.55 * 0.3, t0=6.0) == []
     back = drive(mon, 6.0, 0.3, 0.3, t0=12.0)
     assert [v.following for _, v in back] == [True]
     assert mon.episodes["yaw rate"] == 1

@@ -9,8 +9,8 @@ measured forward speed and ATTITUDE's yaw rate). Over a sliding window of ``wind
   and lateral-acceleration limits and, for a car, no turn without speed), slewed at its yaw
   acceleration limit (ATC_STR_ACC_MAX, RO_YAW_ACCEL_LIM: the autopilot itself slews its
   setpoint so, and a command flipping sides faster is not followed by design) and delayed by
-  the yaw loop's lag (``yaw_lag_s``: the mission's ``guidance.yaw_lead_s`` in the autopilot
-  form, none in the paper's: a command that changes sides twice a second, as an obstacle's
+  the yaw loop's lag (``yaw_lag_s``: one pose period, plus the mission's ``guidance.yaw_lead_s``
+  in the autopilot form: a command that changes sides twice a second, as an obstacle's
   can, is met a fifth of a second late by a real inner loop); command and measured rate are
   then smoothed alike (first order, :data:`YAW_FILTER_S`), so the step-to-step jitter a
   noisy pose puts on the command, which no inner loop follows nor needs to, weighs nothing.
@@ -39,11 +39,16 @@ from dataclasses import dataclass
 
 from vfmav.mavlink.autopilot import AutopilotLimits
 
-YAW_MIN_RATE_RAD_S = 0.1
+YAW_MIN_RATE_RAD_S = 0.12
 """Below this mean commanded yaw rate a window says nothing about the yaw channel."""
-YAW_MIN_SHARE = 0.5
-YAW_RECOVER_SHARE = 0.75
+YAW_MIN_SHARE = 0.4
+YAW_RECOVER_SHARE = 0.7
 """A channel found not following follows again only from this share (no flapping)."""
+YAW_PLAUSIBLE_RAD_S = math.pi
+"""No ground vehicle turns faster: a rate beyond it (the paper's unlimited vehicle asks for
+tens of rad/s when it starts facing away) is a transient whose timing to a frame would decide
+the verdict, so the yaw channel is not judged from it until the lag and the smoothing have
+let it pass."""
 YAW_FILTER_S = 0.5
 """Time constant of the smoothing of both yaw rates (s)."""
 SPEED_TOLERANCE_M_S = 0.5
@@ -98,6 +103,7 @@ class Monitor:
         self.limits = limits
         self.yaw_lag_s = yaw_lag_s
         self._slewed: float | None = None
+        self._unjudged_until = -math.inf
         self._late: collections.deque[tuple[float, float]] = collections.deque()
         """(time, cut yaw command) within the lag: what the vehicle is answering now."""
         self.samples: collections.deque[_Sample] = collections.deque()
@@ -115,6 +121,7 @@ class Monitor:
         self._sums = [0.0, 0.0, 0.0, 0.0, 0.0, 0, 0]
         self._yaw_cmd = self._yaw_meas = 0.0
         self._slewed = None
+        self._unjudged_until = -math.inf
         self._late.clear()
 
     def _add(self, x: _Sample, sign: int) -> None:
@@ -141,7 +148,12 @@ class Monitor:
         self._last_t = t_s
         lim = self.limits
         possible = lim.yaw_rate_possible(speed_m_s)
+        if max(abs(yaw_rate_cmd_rad_s), abs(yaw_rate_rad_s)) > YAW_PLAUSIBLE_RAD_S:
+            self._unjudged_until = t_s + self.yaw_lag_s + 3.0 * YAW_FILTER_S
+        judged = t_s >= self._unjudged_until
+        possible = min(possible, YAW_PLAUSIBLE_RAD_S)
         cut = max(-possible, min(possible, yaw_rate_cmd_rad_s))
+        yaw_rate_rad_s = max(-YAW_PLAUSIBLE_RAD_S, min(YAW_PLAUSIBLE_RAD_S, yaw_rate_rad_s))
         slew = lim.yaw_accel_max_rad_s2
         if self._slewed is None:
             self._slewed = yaw_rate_rad_s  # from where the vehicle is
@@ -167,8 +179,8 @@ class Monitor:
         x = _Sample(
             t_s,
             dt,
-            abs(yaw_cmd) * dt,
-            math.copysign(1.0, yaw_cmd) * yaw_meas * dt if yaw_cmd != 0.0 else 0.0,
+            abs(yaw_cmd) * dt if judged else 0.0,
+            math.copysign(1.0, yaw_cmd) * yaw_meas * dt if judged and yaw_cmd != 0.0 else 0.0,
             v_cmd,
             speed_m_s,
             1 if gap > short_tol else -1 if gap < -excess_tol else 0,

@@ -196,6 +196,7 @@ class GuidanceService:
         """Channels the vehicle stopped following at some time of the run (in order)."""
         self.bearing_horizon_s = 0.0
         self.setpoint_form: SetpointForm = "yaw-rate"
+        self._disorder_seen = 0  # out-of-order and duplicated frames, as last seen
         self.profile: Profile | None = None
         self.guidance: Guidance | None = None
         self.log = RunLog()
@@ -429,6 +430,15 @@ class GuidanceService:
         again) following, and act as ``service.on_not_following`` says."""
         assert self.monitor is not None
         svc = self.mission.service
+        c = self.telemetry.counters
+        disorder = c.out_of_order + c.duplicates
+        if self.pose_loss > svc.link_warn_loss or disorder != self._disorder_seen:
+            # frames are being lost (LINK QUALITY says so) or come late: the vehicle answers
+            # setpoints that never arrived, held ones or stale ones; the link, not the vehicle,
+            # is to blame, and a whole clean window is needed before a verdict
+            self._disorder_seen = disorder
+            self.monitor.reset()
+            return
         for v in self.monitor.update(
             pose.t_s, speed_cmd, yaw_rate_cmd, speed_m_s, pose.yaw_rate_rad_s
         ):
@@ -514,6 +524,8 @@ class GuidanceService:
         self.pose_times.clear()
         if self.guidance is not None:
             self.guidance.reset()
+        if self.monitor is not None:
+            self.monitor.reset()
         if not started:
             return
         self.resume_at = self.mission_t
@@ -909,10 +921,13 @@ class GuidanceService:
         await self._read_limits()
         self.guidance = Guidance(self.scenario)
         g = self.mission.guidance
-        self.monitor = Monitor(  # the yaw lead is the autopilot form's estimate of the yaw lag
+        # a setpoint answering a pose shows in the next pose at the earliest; the yaw lead is
+        # the autopilot form's estimate of the yaw loop's lag beyond that
+        lead = g.yaw_lead_s if g.form == "autopilot" else 0.0
+        self.monitor = Monitor(
             self.mission.service.not_following_s,
             self.autopilot_limits,
-            g.yaw_lead_s if g.form == "autopilot" else 0.0,
+            lead + 1.0 / self.mission.service.telemetry_rate_hz,
         )
         self.world = self.scenario.world
         await self._engage()

@@ -131,8 +131,12 @@ class Telemetry:
                 self.counters.rejected_nan += 1
                 return None
             rate = float(msg.yawspeed)
+            t_att = mc.ms_to_s(msg.time_boot_ms)
+            if self._attitude is not None and 0.0 < self._attitude[0] - t_att < RESTART_BACKSTEP_S:
+                self.counters.out_of_order += 1  # a late frame: the newer attitude stands
+                return None
             self._attitude = (
-                mc.ms_to_s(msg.time_boot_ms),
+                t_att,
                 yaw,
                 rate if math.isfinite(rate) else 0.0,
             )
