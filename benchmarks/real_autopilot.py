@@ -122,7 +122,9 @@ class Processes:
     def __init__(self) -> None:
         self.procs: list[subprocess.Popen[bytes]] = []
 
-    def start(self, cmd: Sequence[str], cwd: Path, log: Path, env: dict[str, str] | None = None):  # type: ignore[no-untyped-def]
+    def start(
+        self, cmd: Sequence[str], cwd: Path, log: Path, env: dict[str, str] | None = None
+    ) -> subprocess.Popen[bytes]:
         fh = log.open("wb")
         p = subprocess.Popen(
             list(cmd),
@@ -674,8 +676,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             try:
                 with booted(v, root, args.speedup) as (b, m):
                     if meth.startswith("auto"):
-                        m_link = m
-                        row = fly_auto(v, name, float(meth[4:]), m_link, run_dir, args.speedup)
+                        row = fly_auto(v, name, float(meth[4:]), m, run_dir, args.speedup)
                     else:
                         m.close()  # the TCP port is the user's now
                         row = fly_vfmav(v, name, meth, b, run_dir, args.speedup)

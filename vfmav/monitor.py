@@ -105,7 +105,8 @@ class Monitor:
         self._slewed: float | None = None
         self._unjudged_until = -math.inf
         self._late: collections.deque[tuple[float, float]] = collections.deque()
-        """(time, cut yaw command) within the lag: what the vehicle is answering now."""
+        """(time, cut and slewed yaw command) within the lag: the oldest is what the vehicle
+        is answering now."""
         self.samples: collections.deque[_Sample] = collections.deque()
         self.failing: dict[str, bool] = {"yaw rate": False, "speed": False}
         self.episodes: dict[str, int] = {"yaw rate": 0, "speed": 0}
@@ -166,9 +167,9 @@ class Monitor:
         late.append((t_s, self._slewed))
         while len(late) > 1 and late[1][0] <= t_s - self.yaw_lag_s:
             late.popleft()
-        cut = late[0][1]  # the command of a lag ago (the oldest held, at the start)
+        answered = late[0][1]  # the command of a lag ago (the oldest held, at the start)
         a = dt / (YAW_FILTER_S + dt)  # both filters start from rest
-        self._yaw_cmd += a * (cut - self._yaw_cmd)
+        self._yaw_cmd += a * (answered - self._yaw_cmd)
         self._yaw_meas += a * (yaw_rate_rad_s - self._yaw_meas)
         yaw_cmd, yaw_meas = self._yaw_cmd, self._yaw_meas
         cap = lim.speed_max_m_s if lim.speed_max_m_s is not None else math.inf

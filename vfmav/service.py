@@ -28,7 +28,7 @@ from typing import IO, Any
 
 from vfmav import metrics
 from vfmav.guidance import Guidance, Scenario, build, reported_state
-from vfmav.law import Limits, VehicleState
+from vfmav.law import VehicleState
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.autopilot import (
     BEARING_MAX_OFFSET_RAD,
@@ -772,7 +772,9 @@ class GuidanceService:
                 ("yaw rate", "yaw_rate_max_rad_s", "rad/s"),
             )
         )
-        planned = Limits(mine.speed_min_m_s, speed_max, yaw_max, accel_max)
+        planned = replace(
+            mine, speed_max_m_s=speed_max, accel_max_m_s2=accel_max, yaw_rate_max_rad_s=yaw_max
+        )
         if planned != mine:
             vehicle = replace(self.scenario.vehicle, limits=planned)
             self.scenario = replace(self.scenario, vehicle=vehicle)
