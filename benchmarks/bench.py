@@ -1,14 +1,22 @@
-"""`make bench`: figures for the core (and, when present, the SITL and service), as JSON.
+"""`make bench`: figures for the core, the SITL and the service, measured now and, in the
+same run on the same machine, for a baseline commit (``--baseline REV``, by default the
+tree before the small-computer work): its own ``benchmarks/bench.py`` is run from a copy of
+that commit (``git archive``), and the two are printed side by side with the goals.
 
 Each figure is the median of repeated timings on this machine; nothing here asserts.
+``--json`` prints this tree's figures only, as JSON (what a baseline run is asked for).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -96,21 +104,120 @@ def bench_sim() -> dict[str, Any]:
     }
 
 
-def main() -> None:
-    figures: dict[str, Any] = {}
+BASELINE = "1ceb6c8"
+"""The last commit before the small-computer work (sans-I/O core, streams from the mission,
+in-process lockstep): what "before" means in the table."""
+GOALS: dict[str, tuple[str, float]] = {
+    "service_cpu_percent_of_one_core_at_50hz": ("<=", 1.5),
+    "service_lockstep_90s_50hz_speedup_x": (">=", 200.0),
+    "sitl_lockstep_90s_50hz_speedup_x": (">=", 200.0),
+    "demo_eq20_lockstep_total_wall_s": ("<=", 1.5),
+    "latency_pose_to_setpoint_p99_us": ("<=", 1000.0),
+    "law_step_us": ("<=", 10.0),
+    "closest_point_windowed_us": ("<=", 10.0),
+    "eq20_vf_max_cross_track_m": ("<=", 0.1),
+    "demo_eq20_vf_max_cross_track_m": ("<=", 0.3),
+    "eq20_nlgl_over_vf": (">=", 100.0),
+    "demo_eq20_nlgl_over_vf": (">=", 100.0),
+}
+
+
+def figures() -> dict[str, Any]:
+    out: dict[str, Any] = {}
     for part in (bench_law, bench_closest, bench_sim):
-        figures.update(part())
+        out.update(part())
     extra = ROOT / "benchmarks" / "bench_mavlink.py"
     if extra.exists():
         sys.path.insert(0, str(extra.parent))
         import bench_mavlink
 
-        figures.update(bench_mavlink.run())
-    print(
-        json.dumps(
-            {k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()}, indent=2
+        out.update(bench_mavlink.run())
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}
+
+
+def baseline(rev: str) -> dict[str, Any] | str:
+    """The baseline commit's own figures (its bench, its code), or why there are none."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="vfmav-baseline-") as tmp:
+            archive = subprocess.run(
+                ["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True
+            )
+            subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+            print(f"bench: measuring the baseline {rev} (its own bench, in {tmp})", file=sys.stderr)
+            env = {**os.environ, "PYTHONPATH": tmp}
+            done = subprocess.run(
+                [sys.executable, "benchmarks/bench.py"],
+                cwd=tmp,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=1800,
+            )
+            if done.returncode != 0:
+                return f"its bench failed: {done.stderr.strip().splitlines()[-1:]}"
+            figures: dict[str, Any] = json.loads(done.stdout)
+            return figures
+    except (subprocess.CalledProcessError, FileNotFoundError) as exc:
+        return f"no baseline ({exc})"
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def table(now: dict[str, Any], before: dict[str, Any], rev: str) -> str:
+    rows = [("figure", f"before ({rev})", "now", "goal", "")]
+    for key in now:
+        goal = GOALS.get(key)
+        verdict = ""
+        if goal is not None and isinstance(now[key], int | float):
+            op, target = goal
+            ok = now[key] <= target if op == "<=" else now[key] >= target
+            verdict = "met" if ok else "MISSED"
+        rows.append(
+            (
+                key,
+                _cell(before.get(key)),
+                _cell(now[key]),
+                f"{goal[0]} {goal[1]:g}" if goal else "",
+                verdict,
+            )
         )
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="this tree's figures as JSON only")
+    p.add_argument(
+        "--baseline", default=BASELINE, help="commit to compare with (default %(default)s)"
     )
+    p.add_argument("--no-baseline", action="store_true", help="measure this tree only")
+    args = p.parse_args()
+    if args.json:
+        print(json.dumps(figures(), indent=2))
+        return
+    before: dict[str, Any] | str = {}
+    if not args.no_baseline:
+        before = baseline(args.baseline)  # first: both measured on a machine in the same state
+    print("bench: measuring this tree", file=sys.stderr)
+    now = figures()
+    if isinstance(before, str):
+        print(f"bench: baseline {args.baseline}: {before}", file=sys.stderr)
+        before = {}
+    print(table(now, before, args.baseline))
+    out = ROOT / "out"
+    out.mkdir(exist_ok=True)
+    (out / "bench.json").write_text(
+        json.dumps({"now": now, "before": before, "baseline": args.baseline}, indent=2) + "\n",
+        encoding="utf-8",
+    )
+    print(f"bench: figures also in {out / 'bench.json'}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
-"""MAVLink figures for `make bench`: SITL lockstep throughput, the demo end to end, the
-service's pose-to-setpoint latency and its CPU use at 50 Hz telemetry."""
+"""MAVLink figures for `make bench`: SITL lockstep throughput (a trivial controller in
+this process, the SITL a child process), the real service and the SITL in lockstep (the
+demo's guided part), the demo end to end (start-up included), the service's pose-to-setpoint
+latency and its CPU use at 50 Hz telemetry (`vfmav run` and a real-time SITL, two processes
+over loopback TCP)."""
 
 from __future__ import annotations
 
@@ -115,7 +118,11 @@ def demo_lockstep() -> dict[str, Any]:
         cwd=ROOT,
     )
     n = json.loads(nlgl.stdout)
+    speedup = {}
+    if "guided_wall_s" in m:  # the real service and the SITL, in lockstep
+        speedup = {"service_lockstep_90s_50hz_speedup_x": m["duration_s"] / m["guided_wall_s"]}
     return {
+        **speedup,
         "demo_eq20_lockstep_total_wall_s": wall,
         "demo_eq20_vf_max_cross_track_m": m["max_cross_track_m"],
         "demo_eq20_nlgl_max_cross_track_m": n["max_cross_track_m"],

@@ -141,7 +141,8 @@ def load(args: argparse.Namespace) -> Autopilot:
     return Autopilot(cfg, mc.Codec(args.sysid, mc.MAV_COMP_ID_AUTOPILOT1, signing))
 
 
-async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
+async def open_server(args: argparse.Namespace, ap: Autopilot) -> SitlServer:
+    """The SITL's server on its endpoints, open (not yet running)."""
     conns = args.endpoint or list(DEFAULT_ENDPOINTS)
     endpoints: list[Endpoint] = []
     try:
@@ -162,18 +163,16 @@ async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
             await ep.open(server.on_data)
         except OSError as exc:
             raise UserError(f"--endpoint {ep.description}: {exc.strerror or exc}") from None
-    print(
-        json.dumps({"event": "listening", "endpoints": [e.description for e in endpoints]}),
-        flush=True,
-    )
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError):
-            loop.add_signal_handler(sig, server.stopped.set)
+    return server
+
+
+async def run_server(server: SitlServer) -> None:
+    """Run until stopped (or the duration is over); close the endpoints; say how it went."""
+    ap = server.ap
     try:
         await server.run()
     finally:
-        for ep in endpoints:
+        for ep in server.endpoints:
             await ep.close()
         log.info(
             "stopped at t=%.2f s: %d setpoints, %d ignored, %d bad frames, %d collisions, "
@@ -189,6 +188,19 @@ async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
             log.info(
                 "faults to the clients: %s; from them: %s", server.down.counters, server.up.counters
             )
+
+
+async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
+    server = await open_server(args, ap)
+    print(
+        json.dumps({"event": "listening", "endpoints": [e.description for e in server.endpoints]}),
+        flush=True,
+    )
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, server.stopped.set)
+    await run_server(server)
     return 0
 
 

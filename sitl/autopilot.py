@@ -141,6 +141,8 @@ class Autopilot:
                 1e6 / max(s.rate_hz for s in cfg.distance_sensors)
             )
         self.next_due = {k: 0 for k in self.interval_us}
+        self._next_any = 0
+        """The earliest time any stream is due (telemetry is checked every physics step)."""
         self.outbox: list[Outgoing] = []
         self.counters = {
             "setpoints": 0,
@@ -154,6 +156,7 @@ class Autopilot:
         accepted one after it was armed in GUIDED; released when it leaves GUIDED or is
         disarmed. Every other source's setpoints are ignored (with a STATUSTEXT)."""
         self._control_warned: dict[tuple[int, int], int] = {}
+        self._peers_seen: set[Peer] = set()
         self.on_setpoint: Callable[[], None] | None = None
         self.hold_start = False
         """Keep the vehicle in its start state (speed included) while time runs, until it is
@@ -200,6 +203,10 @@ class Autopilot:
         log.info("STATUSTEXT %s", text)
         self.send(self.m.statustext_encode(severity, text.encode()[:50]))
 
+    def _announce(self) -> None:
+        """A heartbeat at once on a change of mode or arming (and its 1 Hz ones go on)."""
+        self.send(self._telemetry("HEARTBEAT")[0])
+
     def _boot(self) -> None:
         self.statustext(
             mav.MAV_SEVERITY_INFO, f"vfmav-sitl: unicycle rover ready ({self.persona.kind})"
@@ -209,6 +216,9 @@ class Autopilot:
 
     # -- inputs -----------------------------------------------------------------------------
     def handle(self, msg: Any, peer: Peer) -> None:
+        if peer not in self._peers_seen:  # a new link hears who we are at once, not within 1 s
+            self._peers_seen.add(peer)
+            self.send(self._telemetry("HEARTBEAT")[0], peer)
         kind = msg.get_type()
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.cfg.system_id):
@@ -244,6 +254,7 @@ class Autopilot:
                 self.statustext(
                     mav.MAV_SEVERITY_INFO, "Arming motors" if want else "Disarming motors"
                 )
+                self._announce()
                 if want:
                     self.timed_out = False
                     self.last_setpoint_us = None
@@ -408,6 +419,7 @@ class Autopilot:
             self._release_control()
             self.mode = custom_mode
             self.statustext(mav.MAV_SEVERITY_INFO, f"Mode {modes[custom_mode]}")
+            self._announce()
             self.target = Target(0.0)
             self.last_setpoint_us = None
             self.timed_out = False
@@ -422,13 +434,18 @@ class Autopilot:
         elif interval_us == 0:
             self.interval_us[name] = DEFAULT_INTERVAL_US[name]
             self.next_due[name] = self.t_us
+            self._next_any = min(self._next_any, self.t_us)
         else:
             self._schedule(name, int(interval_us))
         return True
 
     def _schedule(self, name: str, interval_us: int) -> None:
-        self.interval_us[name] = max(interval_us, self.dt_us)
-        self.next_due[name] = self.t_us
+        """Streams fall on a common grid (a multiple of their interval), as an autopilot's
+        fixed-rate loop sends them: messages of one rate leave in one burst."""
+        interval = max(interval_us, self.dt_us)
+        self.interval_us[name] = interval
+        self.next_due[name] = -(-self.t_us // interval) * interval
+        self._next_any = min(self._next_any, self.next_due[name])
 
     def _name(self, msg_id: int) -> str | None:
         for name, i in ID.items():
@@ -514,16 +531,26 @@ class Autopilot:
 
     def restart_schedule(self) -> None:
         self.next_due = dict.fromkeys(self.interval_us, self.t_us)
+        self._next_any = self.t_us
 
     def emit_due(self, clock_us: int) -> None:
+        if clock_us < self._next_any:  # most physics steps: nothing is due
+            return
+        next_any = None
         for name in ORDER:
             interval = self.interval_us[name]
-            if interval > 0 and clock_us >= self.next_due[name]:
-                self.next_due[name] += interval
-                if self.next_due[name] <= clock_us:  # behind (rate raised): no burst
-                    self.next_due[name] = clock_us + interval
+            if interval <= 0:
+                continue
+            due = self.next_due[name]
+            if clock_us >= due:
+                due += interval
+                if due <= clock_us:  # behind (rate raised): no burst, back on the grid
+                    due = clock_us - clock_us % interval + interval
+                self.next_due[name] = due
                 for msg in self._telemetry(name):
                     self.send(msg)
+            next_any = due if next_any is None else min(next_any, due)
+        self._next_any = next_any if next_any is not None else clock_us + 1_000_000
 
     def _command(self) -> tuple[float, float]:
         if not self.guided_active:

@@ -6,6 +6,7 @@ MAVLink's convention), so no sign is flipped on the way to the wire.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -66,6 +67,8 @@ def obstacle_distance_cm(
 ) -> list[int]:
     """The 72 OBSTACLE_DISTANCE cells in cm: the nearest hit in each bin, max+1 for nothing
     seen, UINT16_MAX for bins not used."""
+    if not world.obstacles:
+        return list(_empty_scan(spec))
     half = math.radians(spec.increment_deg) / 2.0
     offsets = np.linspace(-half, half, RAYS_PER_BIN + 2)[1:-1]
     centres = scan_bearings(spec)
@@ -75,3 +78,10 @@ def obstacle_distance_cm(
     low = mc.m_to_cm_u16(spec.min_m)
     cells = [none if not math.isfinite(r) else max(mc.m_to_cm_u16(r), low) for r in ranges.tolist()]
     return cells + [mc.UINT16_MAX] * (72 - len(cells))
+
+
+@functools.lru_cache(maxsize=8)
+def _empty_scan(spec: ObstacleScanSpec) -> list[int]:
+    """An empty world's scan: nothing seen in any bin (the same every time)."""
+    used = min(spec.bins, 72)
+    return [mc.m_to_cm_u16(spec.max_m) + 1] * used + [mc.UINT16_MAX] * (72 - used)

@@ -5,6 +5,7 @@ exit status of a run that did not go as commanded."""
 
 from __future__ import annotations
 
+import csv
 import math
 import time
 from pathlib import Path
@@ -117,7 +118,9 @@ def demo_run(*args: str) -> tuple[int, dict[str, Any], str]:
     return r.returncode, json.loads(lines[-1]) if lines else {}, r.stderr
 
 
-def test_the_px4_bearing_form_tracks_where_the_yaw_rate_form_drove_off_and_was_caught() -> None:
+def test_the_px4_bearing_form_tracks_where_the_yaw_rate_form_drove_off_and_was_caught(
+    tmp_path: Path,
+) -> None:
     mission = str(ROOT / "configs" / "rover_path_following.yaml")
     # GIVEN the PX4 personality: the bearing form (the px4 profile's) tracks the path
     code, good, err = demo_run(mission, "--autopilot", "px4")
@@ -125,14 +128,22 @@ def test_the_px4_bearing_form_tracks_where_the_yaw_rate_form_drove_off_and_was_c
     assert good["max_cross_track_m"] <= 0.3 and good["on_track"] is True
     assert good["not_following"] == [] and "NOT FOLLOWING" not in err
     # WHEN it is sent the ArduPilot form (body vx + yaw rate), which PX4's rover ignores
-    code, bad, err = demo_run(mission, "--autopilot", "px4", "--setpoint-form", "yaw-rate")
-    # THEN the monitor says so within 3 s of the mission start, the run ends off track,
-    # and the exit status is 4 with a loud last line
+    out = tmp_path / "out"
+    code, bad, err = demo_run(
+        mission, "--autopilot", "px4", "--setpoint-form", "yaw-rate", "--out", str(out)
+    )
+    # THEN the monitor says so while the vehicle is still within the mission's tolerance of
+    # its path (it starts on it, 2 degrees off its heading: the error grows from nothing), the
+    # run ends off track, and the exit status is 4 with a loud last line
     assert code == 4
     assert bad["not_following"] == ["yaw rate"] and bad["on_track"] is False
     fired = next(line for line in err.splitlines() if "NOT FOLLOWING" in line)
     assert "yaw rate" in fired
-    assert float(fired.split("at t = ")[1].split(" s")[0]) <= 3.0  # mission time
+    t_fired = float(fired.split("at t = ")[1].split(" s")[0])  # mission time
+    rows = list(csv.DictReader((out / "rover_path_following_vf.csv").open()))
+    at = next(r for r in rows if float(r["t_s"]) >= t_fired)
+    assert abs(float(at["cross_track_m"])) < bad["tolerance_m"], (t_fired, at["cross_track_m"])
+    assert t_fired <= 3.0 + 3.0  # the 3 s window, once the command is big enough to judge
     last = err.strip().splitlines()[-1]
     assert "OFF TRACK" in last and "NOT FOLLOWING" in last
     assert bad["max_cross_track_m"] > 3.0

@@ -74,6 +74,11 @@ def create_parser() -> argparse.ArgumentParser:
     pace = d.add_mutually_exclusive_group()
     pace.add_argument("--speedup", type=float, default=None, help="SITL faster than real time")
     pace.add_argument("--lockstep", action="store_true", help="SITL waits for each reply")
+    d.add_argument(
+        "--sitl-process",
+        action="store_true",
+        help="run a lockstep SITL as a child process (by default it shares this process)",
+    )
     d.add_argument("--law", choices=["vf", "nlgl", "pure-pursuit"], help="override guidance.law")
     d.add_argument(
         "--link-faults",
@@ -380,6 +385,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 (args.signing_key, signing) if signing is not None else None,
                 args.autopilot,
                 args.setpoint_form,
+                args.sitl_process,
             )
         )
     except (ServiceError, RuntimeError) as exc:

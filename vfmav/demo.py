@@ -1,5 +1,9 @@
-"""``vfmav demo``: the built-in SITL as a separate process, the service against it over
-loopback, the mission flown to its end, both stopped cleanly."""
+"""``vfmav demo``: the built-in SITL and the service against it over loopback TCP, the
+mission flown to its end, both stopped cleanly. In real time the SITL is a separate
+process; in lockstep (where the two take turns anyway) it runs in this process, on the same
+event loop, unless asked for as a process: one interpreter's start-up instead of two, and no
+wake-up of another process per frame. Either way every byte goes through a real socket and
+both codecs."""
 
 from __future__ import annotations
 
@@ -43,15 +47,8 @@ async def start_sitl(
         sys.executable,
         "-m",
         "sitl",
-        "--mission",
-        mission,
-        "--endpoint",
-        "tcpin:127.0.0.1:0",
-        *extra,
+        *sitl_command(mission, overrides, lockstep, speedup, extra),
     ]
-    for item in overrides:
-        cmd += ["--set", item]
-    cmd += ["--lockstep"] if lockstep else ["--speedup", str(speedup)]
     proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE)
     assert proc.stdout is not None
     try:
@@ -79,6 +76,45 @@ async def stop_sitl(proc: Any) -> int | None:
     return int(proc.returncode) if proc.returncode is not None else None
 
 
+def sitl_command(
+    mission: str, overrides: Sequence[str], lockstep: bool, speedup: float, extra: Sequence[str]
+) -> list[str]:
+    """The SITL's command-line arguments (after ``python -m sitl``)."""
+    cmd = ["--mission", mission, "--endpoint", "tcpin:127.0.0.1:0", *extra]
+    for item in overrides:
+        cmd += ["--set", item]
+    return cmd + (["--lockstep"] if lockstep else ["--speedup", str(speedup)])
+
+
+class InProcessSitl:
+    """The SITL's server on this event loop (see the module text)."""
+
+    def __init__(self, server: Any, task: asyncio.Task[None]) -> None:
+        self.server = server
+        self.task = task
+        self.returncode: int | None = None
+
+    @classmethod
+    async def start(cls, argv: Sequence[str]) -> tuple[InProcessSitl, str]:
+        from sitl.__main__ import UserError, create_parser, load, open_server, run_server
+
+        try:
+            args = create_parser().parse_args(list(argv))
+            server = await open_server(args, load(args))
+        except (UserError, SystemExit) as exc:
+            raise RuntimeError(f"the SITL did not start: {exc}") from None
+        tcp = next(e.description for e in server.endpoints if e.description.startswith("tcpin:"))
+        task = asyncio.create_task(run_server(server))
+        return cls(server, task), "tcp:" + tcp.split(":", 1)[1]
+
+    async def stop(self) -> int:
+        self.server.stopped.set()
+        with contextlib.suppress(asyncio.CancelledError):
+            await asyncio.wait_for(self.task, 10.0)
+        self.returncode = 0
+        return 0
+
+
 async def run_demo(
     scenario: Scenario,
     mission_path: str,
@@ -90,15 +126,23 @@ async def run_demo(
     signing: tuple[str, Signing] | None = None,
     autopilot: str = "ardupilot",
     setpoint_form: SetpointForm | None = None,
+    sitl_process: bool = False,
 ) -> DemoResult:
     """``signing``: (key file, its configuration): the SITL reads the same file.
     ``autopilot``: the SITL's personality (and the service's profile); ``setpoint_form``
-    overrides the profile's form."""
+    overrides the profile's form. ``sitl_process``: run a lockstep SITL as a child process
+    too (real time always is one)."""
     extra = ["--link-faults", link_faults] if link_faults else []
     extra += ["--autopilot", autopilot]
     if signing is not None:
         extra += ["--signing-key", os.path.abspath(signing[0])]
-    proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup, extra)
+    proc: Any
+    if lockstep and not sitl_process:
+        proc, conn = await InProcessSitl.start(
+            sitl_command(mission_path, overrides, lockstep, speedup, extra)
+        )
+    else:
+        proc, conn = await start_sitl(mission_path, overrides, lockstep, speedup, extra)
     service = GuidanceService(
         scenario,
         endpoint(conn),
@@ -116,5 +160,5 @@ async def run_demo(
     try:
         await service.run()
     finally:
-        code = await stop_sitl(proc)
+        code = await (proc.stop() if isinstance(proc, InProcessSitl) else stop_sitl(proc))
     return DemoResult(service, service.metrics(), code)

@@ -35,6 +35,20 @@ limit: braking at the whole of it leaves a lagged speed loop no margin (rover_wa
 lag 0.4 s, 1 m/s^2: it stopped 2.0 m past the end; at half, 0.38 m, lockstep demo)."""
 
 
+@dataclass(frozen=True, slots=True)
+class GuidanceParams:
+    """What a guidance step reads besides the law's gains (from the mission's ``guidance``
+    block, typed once at build time: the step never reads the mission)."""
+
+    law: str = "vf"
+    form: str = "autopilot"
+    course_min_speed_m_s: float = 1.0
+    course_filter_s: float = 0.0
+    yaw_lead_s: float = 0.15
+    nlgl: NLGLParams = NLGLParams()
+    pure_pursuit: PurePursuitParams = PurePursuitParams()
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything a mission describes, built."""
@@ -50,6 +64,7 @@ class Scenario:
     avoidance: AvoidanceParams | None
     dt_s: float
     estimate: Estimate = Estimate()
+    params: GuidanceParams = GuidanceParams()
 
     @property
     def duration_s(self) -> float:
@@ -161,6 +176,15 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         avoidance=AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m) if a.enabled else None,
         dt_s=1.0 / m.sim.rate_hz,
         estimate=build_estimate(m),
+        params=GuidanceParams(
+            law=g.law,
+            form=g.form,
+            course_min_speed_m_s=g.course_min_speed_m_s,
+            course_filter_s=g.course_filter_s,
+            yaw_lead_s=g.yaw_lead_s,
+            nlgl=NLGLParams(g.nlgl.l1_m),
+            pure_pursuit=PurePursuitParams(g.pure_pursuit.lookahead_m),
+        ),
     )
 
 
@@ -191,12 +215,12 @@ class Guidance:
 
     def __init__(self, scenario: Scenario, law_name: str | None = None) -> None:
         self.scenario = scenario
-        self.law = law_name or scenario.mission.guidance.law
+        self.p = scenario.params
+        self.law = law_name or self.p.law
         self.cursor = scenario.path.cursor()
         self.lead_cursor = scenario.path.cursor()  # for the yaw lead's predicted position
-        g = scenario.mission.guidance
-        self._nlgl = NLGLParams(g.nlgl.l1_m)
-        self._pp = PurePursuitParams(g.pure_pursuit.lookahead_m)
+        self._nlgl = self.p.nlgl
+        self._pp = self.p.pure_pursuit
         self.limits = scenario.vehicle.limits
         self.previous_speed_m_s: float | None = None  # for the acceleration limit
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
@@ -236,7 +260,7 @@ class Guidance:
         heading: an estimator whose heading is smooth but biased (ArduPilot's EKF yaw, 1-2
         degrees off the ground track) and whose velocity direction is unbiased but noisy
         (PX4's SIH rover: 0.1-0.16 rad of scatter at 2 m/s) gives the law the best of each."""
-        g = self.scenario.mission.guidance
+        g = self.p
         gs = state.ground_speed_m_s
         if (
             g.form == "paper"
@@ -264,7 +288,7 @@ class Guidance:
         dt_s: float | None = None,
     ) -> Step:
         sc = self.scenario
-        g = sc.mission.guidance
+        g = self.p
         dt = sc.dt_s if dt_s is None else dt_s
         state = self.over_ground(state, dt)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)

@@ -28,6 +28,7 @@ the run without a result.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -38,11 +39,12 @@ import numpy.typing as npt
 
 from vfmav import mission as mission_mod
 from vfmav.guidance import build
-from vfmav.law import Limits
+from vfmav.law import Limits, VehicleState
 from vfmav.mavlink.link import Endpoint
 from vfmav.mavlink.telemetry import Pose
 from vfmav.model import InnerLoop, Lags, Unicycle, speed_response, yaw_response
 from vfmav.service import GuidanceService, Options, ServiceError
+from vfmav.service.core import Phase, Setpoint
 
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
@@ -479,6 +481,8 @@ class IdentifyService(GuidanceService):
         self.plan = plan
         self.wait_s = wait_s
         self.record = Record()
+        self.core.controller = self._plan_step
+        self.core.pause_ends_run = True
 
     async def _engage(self) -> None:
         """Wait up to ``wait_s`` for the pilot to arm the vehicle and select the guided mode
@@ -486,12 +490,14 @@ class IdentifyService(GuidanceService):
         OFFBOARD), then refuse to move if they have not."""
         assert self.profile is not None
         tel = self.telemetry
-        self.phase = "ready"
+        self.core.enter(Phase.READY)
         start = self._wall_clock()
         said = False
         while not (self.guided and tel.armed):
-            waited = self._wall_clock() - start
-            if waited >= max(self.wait_s, 3.0 if tel.custom_mode is None else 0.0):
+            left = max(self.wait_s, 3.0 if tel.custom_mode is None else 0.0) - (
+                self._wall_clock() - start
+            )
+            if left <= 0.0:
                 break
             if not said and tel.custom_mode is not None:
                 said = True
@@ -500,7 +506,9 @@ class IdentifyService(GuidanceService):
                     self.wait_s,
                     self._guided_name,
                 )
-            await asyncio.sleep(0.05)
+            self._heard.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._heard.wait(), min(left, 1.0))
         if not (self.guided and tel.armed):
             mode = self.profile.mode_name(tel.custom_mode) if tel.custom_mode is not None else "?"
             raise ServiceError(
@@ -509,16 +517,7 @@ class IdentifyService(GuidanceService):
                 f"has armed and put in {self._guided_name} (it never does either itself)"
             )
 
-    def _paused(self) -> None:
-        self.exit_reason = "the pilot left GUIDED or disarmed: identification aborted"
-        self.done.set()
-
-    def _guide(self, pose: Pose, t: float, dt: float, t_in: float) -> None:
+    def _plan_step(self, pose: Pose, state: VehicleState, t: float, dt: float) -> Setpoint:
         v, w = self.plan.at(t)
-        self._setpoint(v, w)
         self.record.add(pose, t, v, w)
-        self.stats.steps += 1
-        self.mission_t = t
-        if t >= self.plan.duration_s:
-            self.exit_reason = "mission complete"
-            self.done.set()
+        return Setpoint(v, w)

@@ -34,11 +34,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 from vfmav.geometry import arc
-from vfmav.obstacle import AvoidanceParams, ObstacleForce, repulsion
+from vfmav.obstacle import AvoidanceParams, repulsion
+from vfmav.types import (
+    NO_SATURATION,
+    Command,
+    Limits,
+    ObstacleForce,
+    ReferencePoint,
+    Saturation,
+    VehicleState,
+)
 
 MIN_REF_YAW_RATE_RAD_S = 1e-9
 """Below this |omega_r| the reference radius is taken as infinite (no centripetal force)."""
@@ -47,35 +56,18 @@ MIN_CENTRE_DISTANCE_M = 1e-6
 
 Feedforward = Literal["paper", "reference-acceleration"]
 Form = Literal["autopilot", "paper"]
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleState:
-    """Where the vehicle is: NED position (m), heading (rad), forward speed (m/s).
-
-    ``course_rad`` and ``ground_speed_m_s`` are the direction and size of the measured
-    velocity, when there is one; the paper's form ignores them (see
-    :func:`vfmav.guidance.Guidance.step` for how the autopilot form uses them).
-    """
-
-    x_m: float
-    y_m: float
-    heading_rad: float
-    speed_m_s: float
-    course_rad: float | None = None
-    ground_speed_m_s: float | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class ReferencePoint:
-    """The reference point P with its heading, speed, yaw rate and speed rate."""
-
-    x_m: float
-    y_m: float
-    heading_rad: float
-    speed_m_s: float
-    yaw_rate_rad_s: float
-    accel_m_s2: float = 0.0
+__all__ = [
+    "NO_SATURATION",
+    "Command",
+    "Limits",
+    "ObstacleForce",
+    "ReferencePoint",
+    "Saturation",
+    "VFGains",
+    "VehicleState",
+    "guide",
+    "predict",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,82 +94,6 @@ class VFGains:
     speed_lead_s: float = 0.0
     speed_band_m_s: float = 0.5
     turn_time_s: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class Saturation:
-    """Which limits bound the command in one step."""
-
-    speed_low: bool = False
-    speed_high: bool = False
-    accel: bool = False
-    yaw_rate: bool = False
-
-    @property
-    def any(self) -> bool:
-        return self.speed_low or self.speed_high or self.accel or self.yaw_rate
-
-
-NO_SATURATION = Saturation()
-
-
-@dataclass(frozen=True, slots=True)
-class Limits:
-    """Vehicle limits, applied once to every command. Infinite = no limit."""
-
-    speed_min_m_s: float = 0.0
-    speed_max_m_s: float = math.inf
-    yaw_rate_max_rad_s: float = math.inf
-    accel_max_m_s2: float = math.inf
-
-    def apply(
-        self, speed_m_s: float, yaw_rate_rad_s: float, previous_speed_m_s: float, dt_s: float
-    ) -> tuple[float, float, Saturation]:
-        """Clamp a raw command; return (speed, yaw rate, what bound).
-
-        The acceleration limit bounds the change from ``previous_speed_m_s``, the last speed
-        commanded (or the measured speed when there is none): a slew limit on the setpoint.
-        """
-        v = speed_m_s
-        accel = False
-        dv_max = self.accel_max_m_s2 * dt_s
-        if v > previous_speed_m_s + dv_max:
-            v, accel = previous_speed_m_s + dv_max, True
-        elif v < previous_speed_m_s - dv_max:
-            v, accel = previous_speed_m_s - dv_max, True
-        low = v < self.speed_min_m_s
-        high = v > self.speed_max_m_s
-        v = min(max(v, self.speed_min_m_s), self.speed_max_m_s)
-        w_max = self.yaw_rate_max_rad_s
-        sat_w = abs(yaw_rate_rad_s) > w_max
-        w = max(-w_max, min(w_max, yaw_rate_rad_s))
-        if not (low or high or accel or sat_w):
-            return v, w, NO_SATURATION
-        return v, w, Saturation(low, high, accel and not (low or high), sat_w)
-
-
-@dataclass(frozen=True, slots=True)
-class Command:
-    """What to send (speed, yaw rate) and how it was made."""
-
-    speed_m_s: float
-    yaw_rate_rad_s: float
-    raw_speed_m_s: float
-    raw_yaw_rate_rad_s: float
-    saturation: Saturation
-    spring: tuple[float, float] = (0.0, 0.0)
-    drag: tuple[float, float] = (0.0, 0.0)
-    centripetal: tuple[float, float] = (0.0, 0.0)
-    force_forward: float = 0.0
-    force_lateral: float = 0.0
-    obstacle: ObstacleForce | None = None
-    extra: dict[str, float] = field(default_factory=dict)
-    speed_state_m_s: float | None = None
-    """The autopilot form's internal speed state after this step (None in the paper form)."""
-
-    @property
-    def saturated(self) -> bool:
-        return self.saturation.any
 
 
 def centripetal_force(

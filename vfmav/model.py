@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 from vfmav.geometry import arc, wrap_pi
-from vfmav.law import Limits
+from vfmav.types import Limits
 
 MAX_SUBSTEP_S = 0.005
 """With any inner-loop dynamics, one :meth:`Unicycle.step` is split into sub-steps this long

@@ -193,27 +193,30 @@ class Monitor:
         if t_s - self.samples[0].t_s < 0.9 * self.window_s:
             return []
         out = []
-        for channel, verdict in (("yaw rate", self._yaw()), ("speed", self._speed())):
+        for channel, judge in (("yaw rate", self._yaw), ("speed", self._speed)):
+            verdict = judge()
             if verdict is None:
                 continue
-            if verdict.following == self.failing[channel]:  # a change of state
-                self.failing[channel] = not verdict.following
-                if not verdict.following:
+            following, commanded, achieved, span = verdict
+            if following == self.failing[channel]:  # a change of state
+                self.failing[channel] = not following
+                if not following:
                     self.episodes[channel] += 1
-                out.append(verdict)
+                out.append(Verdict(channel, following, commanded, achieved, span))
         return out
 
-    def _yaw(self) -> Verdict | None:
+    def _yaw(self) -> tuple[bool, float, float, float] | None:
+        """(following, mean asked, mean done, span), or None when there is nothing to judge."""
         span, asked, done = self._sums[0], self._sums[1], self._sums[2]
         if span <= 0.0:
             return None
         if asked / span < YAW_MIN_RATE_RAD_S:  # too little asked to judge (ends an episode)
-            return Verdict("yaw rate", True, 0.0, 0.0, span) if self.failing["yaw rate"] else None
+            return (True, 0.0, 0.0, span) if self.failing["yaw rate"] else None
         share = YAW_RECOVER_SHARE if self.failing["yaw rate"] else YAW_MIN_SHARE
         ok = done >= share * asked
-        return Verdict("yaw rate", ok, asked / span, max(done, 0.0) / span, span)
+        return ok, asked / span, max(done, 0.0) / span, span
 
-    def _speed(self) -> Verdict:
+    def _speed(self) -> tuple[bool, float, float, float]:
         s, n = self.samples, len(self.samples)
         cmd, meas = self._sums[3] / n, self._sums[4] / n
         mean_gap = cmd - meas
@@ -223,4 +226,4 @@ class Monitor:
         else:
             one_sign = self._sums[5] == n or self._sums[6] == n
             ok = not (one_sign and progress < SPEED_MIN_PROGRESS * abs(mean_gap))
-        return Verdict("speed", ok, cmd, meas, s[-1].t_s - s[0].t_s)
+        return ok, cmd, meas, s[-1].t_s - s[0].t_s

@@ -25,6 +25,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+from vfmav.types import ObstacleForce
+
 
 @dataclass(frozen=True, slots=True)
 class AvoidanceParams:
@@ -34,18 +36,6 @@ class AvoidanceParams:
     k_o: float = 10.0
     d_saf_m: float = 5.0
     range_m: float = 200.0
-
-
-@dataclass(frozen=True, slots=True)
-class ObstacleForce:
-    """The repulsion of one step: which side, how far the push, the lateral force (NED)."""
-
-    side: Literal["left", "right", "none"]
-    push_m: float
-    lateral_force: float
-    nearest_m: float
-    theta_left_rad: float
-    theta_right_rad: float
 
 
 def repulsion(points: Sequence[tuple[float, float]], params: AvoidanceParams) -> ObstacleForce:

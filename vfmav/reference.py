@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vfmav.geometry import wrap_pi
-from vfmav.law import ReferencePoint
+from vfmav.types import ReferencePoint
 
 FloatArray = npt.NDArray[np.float64]
 TRAJECTORY_STEP_S = 0.005

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import csv
 import math
-from collections import deque
+from collections.abc import Iterator, Sequence
 from pathlib import Path as FsPath
-from typing import IO, Any
+from typing import IO, Any, overload
 
 import numpy as np
 
@@ -46,33 +45,74 @@ COLUMNS = (
     "clearance_m",
 )
 _SIDES = {"none": 0, "left": -1, "right": 1}
+_WIDTH = len(COLUMNS)
+_CHUNK = 1024  # rows first allocated; the ring doubles from there (up to keep)
+_FLUSH_S = 1.0  # the streamed CSV is flushed after this much row time...
+_FLUSH_ROWS = 512  # ...or this many rows, whichever comes first
+_HEADER = ",".join(COLUMNS) + "\r\n"
+_LINE = ",".join(["{:.6g}"] * _WIDTH) + "\r\n"
+
+Array = np.ndarray[Any, np.dtype[np.float64]]
 
 
 class RunLog:
     """Rows in :data:`COLUMNS` order; numbers only (obstacle_side: -1 left, 0, +1 right).
 
-    ``keep`` bounds the rows held in memory (the newest are kept; None = all), so a run of
-    hours keeps flat memory; ``stream_to`` writes every row to a CSV file as it comes.
+    The rows held are a float64 ring buffer grown in chunks: ``keep`` bounds it (the newest
+    rows are kept; None = every row), so a run of hours keeps flat memory; ``stream_to``
+    writes every row to a CSV file as it comes (flushed about every second of rows).
     """
 
     def __init__(self, keep: int | None = None, stream_to: FsPath | None = None) -> None:
-        self.rows: deque[tuple[float, ...]] = deque(maxlen=keep)
+        if keep is not None and keep < 1:
+            raise ValueError(f"keep must be at least 1 row, not {keep}")
+        self.keep = keep
+        self._buf: Array = np.empty((_CHUNK if keep is None else min(_CHUNK, keep), _WIDTH))
+        self._cap = len(self._buf)
+        self._start = 0  # the oldest row held (not 0 only once the ring is full at keep)
+        self._n = 0  # rows held
         self.total = 0
-        self._csv: Any = None
+        self._t_first = math.nan
+        self._rows = Rows(self)
         self._fh: IO[str] | None = None
+        self._pending: list[str] = []
+        self._flush_at = -math.inf
         self.streamed_to = stream_to
         if stream_to is not None:
             self._fh = stream_to.open("w", newline="", encoding="utf-8")
-            self._csv = csv.writer(self._fh)
-            self._csv.writerow(COLUMNS)
+            self._fh.write(_HEADER)
+
+    @property
+    def rows(self) -> Rows:
+        """The rows held, oldest first (a read-only view)."""
+        return self._rows
 
     @property
     def complete(self) -> bool:
         """Every row of the run is still in memory."""
-        return self.total == len(self.rows)
+        return self.total == self._n
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes allocated for the rows in memory."""
+        return int(self._buf.nbytes)
+
+    def kept_s(self) -> float:
+        """Time span of the rows in memory (s); 0 with fewer than two rows."""
+        if self._n < 2:
+            return 0.0
+        return float(self._buf[self._index(-1), 0] - self._buf[self._start, 0])
+
+    def run_s(self) -> float:
+        """Time span of every row of the run, held or not (s)."""
+        if self._n < 2:
+            return 0.0
+        return float(self._buf[self._index(-1), 0] - self._t_first)
 
     def close(self) -> None:
+        """End the stream (its pending rows written); the rows in memory stay."""
         if self._fh is not None:
+            self._flush()
             self._fh.close()
             self._fh = None
 
@@ -111,16 +151,61 @@ class RunLog:
         )
 
     def _add(self, row: tuple[float, ...]) -> None:
-        self.rows.append(row)
+        n = self._n
+        if n < self._cap:
+            self._buf[n] = row
+            self._n = n + 1
+            if n == 0 and self.total == 0:
+                self._t_first = row[0]
+        elif self._cap == self.keep:
+            self._buf[self._start] = row
+            self._start = self._start + 1 if self._start + 1 < self._cap else 0
+        else:
+            self._grow()
+            self._buf[n] = row
+            self._n = n + 1
         self.total += 1
-        if self._csv is not None:
-            self._csv.writerow(_cells(row))
+        if self._fh is not None:
+            line = _LINE.format(*row)
+            if "inf" in line:
+                line = ",".join(_cells(row)) + "\r\n"
+            self._pending.append(line)
+            if row[0] >= self._flush_at or len(self._pending) >= _FLUSH_ROWS:
+                self._flush()
+                self._flush_at = row[0] + _FLUSH_S
 
-    def array(self) -> np.ndarray[Any, np.dtype[np.float64]]:
-        return np.array(self.rows, dtype=float).reshape(-1, len(COLUMNS))
+    def _grow(self) -> None:
+        cap = 2 * self._cap if self.keep is None else min(2 * self._cap, self.keep)
+        buf: Array = np.empty((cap, _WIDTH))
+        buf[: self._n] = self._buf[: self._n]  # not wrapped yet: the ring starts at 0
+        self._buf, self._cap = buf, cap
 
-    def column(self, name: str) -> np.ndarray[Any, np.dtype[np.float64]]:
-        return self.array()[:, COLUMNS.index(name)]
+    def _flush(self) -> None:
+        assert self._fh is not None
+        self._fh.write("".join(self._pending))
+        self._fh.flush()
+        self._pending.clear()
+
+    def _index(self, i: int) -> int:
+        """The buffer index of row ``i`` (oldest first; negative from the newest)."""
+        n = self._n
+        if not -n <= i < n:
+            raise IndexError("run log row index out of range")
+        return (self._start + (i % n)) % self._cap
+
+    def _blocks(self) -> tuple[Array, ...]:
+        """The rows held, oldest first, as at most two views of the buffer."""
+        if self._start == 0:
+            return (self._buf[: self._n],)
+        return (self._buf[self._start :], self._buf[: self._start])
+
+    def array(self) -> Array:
+        """A copy of the rows held, oldest first (rows x columns)."""
+        return np.concatenate(self._blocks())
+
+    def column(self, name: str) -> Array:
+        j = COLUMNS.index(name)
+        return np.concatenate([b[:, j] for b in self._blocks()])
 
     def series(self, with_obstacles: bool) -> Series:
         a = self.array()
@@ -140,14 +225,39 @@ class RunLog:
 
     def write_csv(self, path: FsPath) -> None:
         """Write the rows held (a streamed log is only closed: its file is complete)."""
-        if self.streamed_to is not None and path == self.streamed_to:
+        if self.streamed_to is not None and path.resolve() == self.streamed_to.resolve():
             self.close()
             return
         with path.open("w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(COLUMNS)
-            for row in self.rows:
-                w.writerow(_cells(row))
+            fh.write(_HEADER)
+            for row in self._rows:
+                fh.write(",".join(_cells(row)) + "\r\n")
+
+
+class Rows(Sequence[tuple[float, ...]]):
+    """The rows a :class:`RunLog` holds, oldest first, each a tuple of floats."""
+
+    __slots__ = ("_log",)
+
+    def __init__(self, log: RunLog) -> None:
+        self._log = log
+
+    def __len__(self) -> int:
+        return self._log._n
+
+    @overload
+    def __getitem__(self, i: int) -> tuple[float, ...]: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[tuple[float, ...]]: ...
+    def __getitem__(self, i: int | slice) -> tuple[float, ...] | list[tuple[float, ...]]:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        return tuple(self._log._buf[self._log._index(i)].tolist())
+
+    def __iter__(self) -> Iterator[tuple[float, ...]]:
+        for block in self._log._blocks():
+            for k in range(0, len(block), _CHUNK):
+                yield from map(tuple, block[k : k + _CHUNK].tolist())
 
 
 def _cells(row: tuple[float, ...]) -> list[str]:

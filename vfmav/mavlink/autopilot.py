@@ -231,7 +231,7 @@ ARDUPILOT = Profile(
     guided_mode=15,
     hold_mode=4,
     manual_mode=0,
-    prestream_s=0.2,
+    prestream_s=0.0,
     min_rate_hz=5.0,
     params=(
         "WP_SPEED",

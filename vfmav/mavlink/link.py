@@ -2,17 +2,21 @@
 
 ``tcp:HOST:PORT`` (connect, reconnecting), ``tcpin:HOST:PORT`` (listen; every client is a
 peer), ``udpin:HOST:PORT`` (bind; answer whoever sent), ``udpout:HOST:PORT`` (send to),
-and a serial device ``/dev/ttyAMA0,921600`` (pyserial, read without blocking the loop).
-An endpoint carries bytes only: framing and parsing are the codec's, per peer.
+and a serial device ``/dev/ttyAMA0,921600`` (pyserial, read and written without blocking
+the loop, whole frames or none). An endpoint carries bytes only: parsing is the codec's, per
+peer (a serial endpoint finds frame boundaries, only so as to drop frames whole).
 Port 0 binds an ephemeral port; :attr:`Endpoint.description` then names the real one.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
+import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -24,6 +28,16 @@ Peer = tuple[str, Any]
 OnData = Callable[[bytes, Peer], None]
 MAX_UDP_PEERS = 16
 RECONNECT_MAX_S = 2.0
+SERIAL_QUEUE_S = 0.25
+"""A serial port queues at most this long of the link's capacity (see SERIAL_QUEUE_MIN_FRAMES)."""
+SERIAL_QUEUE_MIN_FRAMES = 4
+MAX_FRAME = 280
+"""The longest MAVLink 2 frame: 10 header + 255 payload + 2 CRC + 13 signature bytes."""
+DROP_WARN_S = 5.0
+CLOSE_DRAIN_S = 1.0
+_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
+_OVERHEAD_V2, _OVERHEAD_V1 = 12, 8  # header and CRC bytes around the payload
+_SIGNATURE_LEN = 13
 
 
 class LinkError(ValueError):
@@ -68,6 +82,8 @@ class Endpoint:
     """Base: ``open(on_data)``, ``send(data, peer=None)`` (None = every peer), ``close()``."""
 
     description: str = ""
+    capacity_bytes_per_s: float | None = None
+    """What the link carries each way, in bytes/s; None: not a constrained link."""
 
     async def open(self, on_data: OnData) -> None:
         raise NotImplementedError
@@ -294,13 +310,68 @@ class TcpClientEndpoint(Endpoint):
                     await asyncio.wait_for(asyncio.shield(self.stream.closed), 1.0)
 
 
+def _frames(data: bytes) -> list[bytes]:
+    """Split bytes into MAVLink frames (v2 or v1, signed or not). From the first byte that
+    does not begin a complete frame, the rest is one unit."""
+    out = []
+    i, end = 0, len(data)
+    while i < end:
+        if data[i] == _MAGIC_V2 and i + 3 <= end:
+            size = _OVERHEAD_V2 + data[i + 1] + (_SIGNATURE_LEN if data[i + 2] & 1 else 0)
+        elif data[i] == _MAGIC_V1 and i + 2 <= end:
+            size = _OVERHEAD_V1 + data[i + 1]
+        else:
+            break
+        if i + size > end:
+            break
+        out.append(data[i : i + size])
+        i += size
+    if i < end:
+        out.append(data[i:])
+    return out
+
+
 class SerialEndpoint(Endpoint):
-    """A serial port through pyserial, read by the event loop's reader callback."""
+    """A serial port through pyserial, read and written by the event loop without blocking.
+
+    A frame is sent whole or not at all. ``send()`` data is split at MAVLink frame boundaries
+    (bytes that are not frames go as one unit); each frame is queued and written as fast as
+    the port takes it, a frame begun finished before the next. A frame that would take the
+    queue past :attr:`queue_limit_bytes` (about 0.25 s of the link, at least a few frames)
+    is dropped whole and counted in :attr:`frames_dropped`. :meth:`close` waits up to 1 s
+    for the queue to drain; what is still queued then counts as dropped.
+    """
 
     def __init__(self, addr: Address) -> None:
         self.addr = addr
         self.description = f"{addr.device},{addr.baud}"
         self.port: Any = None
+        self.frames_sent = 0
+        """Frames written whole."""
+        self.frames_dropped = 0
+        """Frames not sent: the queue was full, the port failed, or it closed first."""
+        self.bytes_sent = 0
+        self.queue_limit_bytes = max(
+            int(self.capacity_bytes_per_s * SERIAL_QUEUE_S), SERIAL_QUEUE_MIN_FRAMES * MAX_FRAME
+        )
+        self._queue: collections.deque[bytes] = collections.deque()
+        self._queued = 0  # bytes queued and not yet written
+        self._head_done = 0  # bytes of the queue's first frame already written
+        self._fd = -1
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._writing = False  # a writer callback waits for the port
+        self._warned_at = -math.inf
+        self._dropped_warned = 0
+
+    @property
+    def capacity_bytes_per_s(self) -> float:  # type: ignore[override]  # read-only: the baud
+        """What the port carries each way: 8N1 puts ten bits on the wire per byte."""
+        return self.addr.baud / 10.0
+
+    @property
+    def queued_bytes(self) -> int:
+        """Bytes waiting for the port (the unwritten end of a frame begun included)."""
+        return self._queued
 
     async def open(self, on_data: OnData) -> None:
         try:
@@ -311,7 +382,8 @@ class SerialEndpoint(Endpoint):
             self.port = serial.Serial(self.addr.device, self.addr.baud, timeout=0, write_timeout=0)
         except (serial.SerialException, OSError) as exc:
             raise LinkError(f"{self.addr.device}: {exc}") from None
-        fd = self.port.fileno()
+        fd = self._fd = self.port.fileno()
+        os.set_blocking(fd, False)
         peer: Peer = (self.description, 0)
 
         def readable() -> None:
@@ -319,28 +391,99 @@ class SerialEndpoint(Endpoint):
                 data = os.read(fd, 4096)
             except BlockingIOError:
                 return
-            except OSError as exc:
-                log.error("%s: %s", self.description, exc)
+            except OSError as exc:  # the device is gone (unplugged): say so once, stop reading
+                log.error("%s: %s: no longer reading from it", self.description, exc)
+                if self._loop is not None:
+                    self._loop.remove_reader(fd)
                 return
             if data:
                 on_data(data, peer)
 
-        asyncio.get_running_loop().add_reader(fd, readable)
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(fd, readable)
 
     def peers(self) -> list[Peer]:
         return [(self.description, 0)]
 
     def send(self, data: bytes, peer: Peer | None = None) -> None:
-        if self.port is not None:
+        if self._fd < 0:
+            return
+        for frame in _frames(bytes(data)):
+            if self._queued + len(frame) > self.queue_limit_bytes:
+                self._dropped(1, "queue full")
+                continue
+            self._queue.append(frame)
+            self._queued += len(frame)
+            if not self._writing:
+                self._write()
+
+    def _write(self) -> None:
+        """Write queued frames until the port pushes back; then wait until it is writable."""
+        queue = self._queue
+        while queue:
+            head = queue[0]
             try:
-                self.port.write(data)
-            except Exception as exc:  # pyserial raises its own types; a dropped frame is logged
-                log.warning("%s: write failed: %s", self.description, exc)
+                n = os.write(self._fd, memoryview(head)[self._head_done :])
+            except BlockingIOError:
+                n = 0
+            except OSError as exc:
+                lost = len(queue)
+                queue.clear()
+                self._queued = self._head_done = 0
+                self._wait_writable(False)
+                self._dropped(lost, f"write failed: {exc}")
+                return
+            self.bytes_sent += n
+            self._queued -= n
+            self._head_done += n
+            if self._head_done < len(head):
+                self._wait_writable(True)
+                return
+            queue.popleft()
+            self._head_done = 0
+            self.frames_sent += 1
+        self._wait_writable(False)
+
+    def _wait_writable(self, on: bool) -> None:
+        if on == self._writing or self._loop is None:
+            return
+        if on:
+            self._loop.add_writer(self._fd, self._write)
+        else:
+            self._loop.remove_writer(self._fd)
+        self._writing = on
+
+    def _dropped(self, count: int, why: str) -> None:
+        self.frames_dropped += count
+        now = time.monotonic()
+        if now - self._warned_at >= DROP_WARN_S:
+            log.warning(
+                "%s: %d whole frame(s) dropped (%s; the port carries %.0f B/s); %d in all",
+                self.description,
+                self.frames_dropped - self._dropped_warned,
+                why,
+                self.capacity_bytes_per_s,
+                self.frames_dropped,
+            )
+            self._warned_at = now
+            self._dropped_warned = self.frames_dropped
 
     async def close(self) -> None:
-        if self.port is not None:
-            asyncio.get_running_loop().remove_reader(self.port.fileno())
-            self.port.close()
+        if self.port is None:
+            return
+        deadline = time.monotonic() + CLOSE_DRAIN_S
+        while self._writing and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        if self._loop is not None:
+            self._loop.remove_reader(self._fd)
+            self._wait_writable(False)
+        if self._queue:
+            self.frames_dropped += len(self._queue)
+            log.warning("%s: closed with %d frame(s) unsent", self.description, len(self._queue))
+        self._queue.clear()
+        self._queued = self._head_done = 0
+        self._fd = -1
+        self.port.close()
 
 
 def endpoint(conn: str) -> Endpoint:

@@ -1,0 +1,541 @@
+"""The service's state machine, sans I/O: events in, actions out.
+
+:class:`ServiceCore` holds the phases, the pause, the fail-safe latch, the autopilot restart
+and the mission clock, and runs one guidance step per fresh pose. It never touches a socket,
+a clock or a task: each event method (:meth:`pose`, :meth:`heartbeat`, :meth:`tick`,
+:meth:`loop_delay`, :meth:`restart`, :meth:`failsafe_answered`) takes the wall time it
+happened at and appends :data:`Action` objects to :attr:`ServiceCore.actions`, which the
+asyncio shell (:mod:`vfmav.service.shell`) drains and carries out: a setpoint, a command to
+run, a line to log, the end of the run. :meth:`deadline` says when :meth:`tick` is next due
+(the stale-pose limit), so the shell arms one timer per event instead of polling.
+
+Phases::
+
+    CONNECT -> CONFIGURE -> PRESTREAM -> READY -> ACTIVE -> STOPPED
+                                          ^________|  (autopilot restart: READY again)
+
+READY waits for the guided mode and arming; ACTIVE guides. Leaving the guided mode (or
+disarming) mid-mission *pauses*: no setpoints, the mission clock stands still. A stale pose
+or a refused check *fails safe*: stop setpoints, the failsafe mode asked for, and the
+*latch*: no setpoint until the vehicle has left the guided mode and come back.
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+from vfmav.guidance import Guidance, Scenario, Step, reported_state
+from vfmav.law import VehicleState
+from vfmav.mavlink.autopilot import AutopilotLimits, Profile
+from vfmav.mavlink.telemetry import Pose, Telemetry
+from vfmav.mission import ServiceSpec
+from vfmav.monitor import Monitor
+
+LINK_WINDOW_S = 5.0
+TIMESYNC_PERIOD_S = 1.0
+STOP_SETPOINTS = 3
+RECOVER_HEALTHY_S = 1.0
+"""After a fail-safe or a restart the pose must have been fresh for this long (autopilot
+time) before the guided mode is asked for again."""
+WARN_EVERY_S = 5.0
+
+
+class Phase(enum.Enum):
+    CONNECT = "connect"
+    CONFIGURE = "configure"
+    PRESTREAM = "prestream"
+    READY = "ready"
+    ACTIVE = "active"
+    STOPPED = "stopped"
+
+
+class Latch(enum.Enum):
+    """The fail-safe latch: after a fail-safe stop, guidance resumes only on a fresh entry
+    into the guided mode (LATCHED -> the vehicle leaves it -> RELEASED -> back in it)."""
+
+    OFF = "off"
+    LATCHED = "latched"
+    RELEASED = "released"
+
+
+# -- actions --------------------------------------------------------------------------------
+@dataclass(slots=True)
+class Setpoint:
+    """Send this speed and yaw rate (the shell writes it in the autopilot's form).
+    ``step`` is the guidance step it came from (None for a stop or a held setpoint)."""
+
+    speed_m_s: float
+    yaw_rate_rad_s: float
+    step: Step | None = None
+    t_s: float = 0.0
+    state: VehicleState | None = None
+
+
+@dataclass(slots=True)
+class Timesync:
+    """Send a TIMESYNC request stamped with this autopilot time (ns)."""
+
+    t_ns: int
+
+
+@dataclass(slots=True)
+class Command:
+    """A transaction for the shell to run: ``failsafe`` (the failsafe mode; its answer comes
+    back as :meth:`ServiceCore.failsafe_answered`), ``engage`` (the guided mode and arming
+    again, after reconfiguring a restarted autopilot when ``reconfigure``), ``rates`` (ask
+    for the stream rates again), ``cancel`` (drop the commands meant for an old autopilot)."""
+
+    kind: Literal["failsafe", "engage", "rates", "cancel"]
+    reconfigure: bool = False
+
+
+@dataclass(slots=True)
+class Say:
+    """A line for the log (``level``: logging's)."""
+
+    level: int
+    text: str
+
+
+@dataclass(slots=True)
+class Finish:
+    """The run ends: stop the vehicle and shut down."""
+
+    reason: str
+
+
+Action = Setpoint | Timesync | Command | Say | Finish
+
+Controller = Callable[[Pose, VehicleState, float, float], Setpoint]
+"""A guidance step in place of the law (``vfmav identify``'s plan): (pose, mission-frame
+state, mission time, dt) -> the setpoint."""
+
+
+@dataclass
+class Counters:
+    setpoints: int = 0
+    steps: int = 0
+    stale_stops: int = 0
+    pauses: int = 0
+
+
+class ServiceCore:
+    """The service's decisions. ``telemetry`` is the (sans-I/O) telemetry the shell feeds;
+    the core reads mode, arming and counters from it."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        telemetry: Telemetry,
+        stale_pose_s: float,
+        time_scale: float = 1.0,
+        pause_ends_run: bool = False,
+    ) -> None:
+        self.scenario = scenario
+        self.svc: ServiceSpec = scenario.mission.service
+        self.tel = telemetry
+        self.pose_rate_hz = self.svc.telemetry_rate_hz
+        """The pose rate asked for (lower than the mission's on a slow link)."""
+        self.stale_s = stale_pose_s
+        self.wall_stale_s = stale_pose_s / time_scale
+        self.pause_ends_run = pause_ends_run
+        self.actions: list[Action] = []
+        self.phase = Phase.CONNECT
+        self.latch = Latch.OFF
+        self.profile: Profile | None = None
+        self.limits = AutopilotLimits()
+        self.guidance: Guidance | None = None
+        self.controller: Controller | None = None
+        self.monitor: Monitor | None = None
+        self.not_following: list[str] = []
+        """Channels the vehicle stopped following at some time of the run (in order)."""
+        self.counters = Counters()
+        self.done = False
+        self.exit_reason = ""
+        # the mission clock (autopilot time)
+        self.mission_t0: float | None = None
+        self.mission_t = 0.0
+        self.paused_since: float | None = None
+        self.resume_at: float | None = None
+        self.last_step_t: float | None = None
+        self.frame: tuple[float, float, float, float, float, float] | None = None
+        # the link
+        self.last_pose_wall: float | None = None
+        self.pose_times: collections.deque[float] = collections.deque()
+        self.min_pose_interval = math.inf
+        self.pose_loss = 0.0
+        self.link_warned_wall = -math.inf
+        self.delay_warned_wall = -math.inf
+        self.last_timesync_t = -math.inf
+        self.disorder_seen = 0
+        # recovery after a fail-safe or a restart
+        self.need_engage = False
+        self.reconfigure = False
+        self.may_engage = False
+        """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
+        self.nearest_m = math.inf
+
+    # -- set-up (the shell's procedures) ----------------------------------------------------
+    def begin(self, scenario: Scenario, limits: AutopilotLimits, yaw_lag_s: float) -> None:
+        """Configured: plan with ``scenario`` (the autopilot's limits applied), judge the
+        vehicle's authority with ``limits`` and a yaw lag of ``yaw_lag_s``."""
+        self.scenario = scenario
+        self.limits = limits
+        self.guidance = Guidance(scenario)
+        self.monitor = Monitor(self.svc.not_following_s, limits, yaw_lag_s)
+
+    def enter(self, phase: Phase) -> None:
+        self.phase = phase
+
+    @property
+    def guided(self) -> bool:
+        mode = self.tel.custom_mode
+        return self.profile is not None and mode is not None and self.profile.is_guided(mode)
+
+    @property
+    def engaged(self) -> bool:
+        """In the guided mode and armed: the vehicle takes setpoints."""
+        return self.guided and self.tel.armed
+
+    @property
+    def guided_name(self) -> str:
+        return self.profile.mode_name(self.profile.guided_mode) if self.profile else "GUIDED"
+
+    def _say(self, level: int, text: str) -> None:
+        self.actions.append(Say(level, text))
+
+    def _finish(self, reason: str) -> None:
+        if not self.done:
+            self.done = True
+            self.exit_reason = reason
+            self.actions.append(Finish(reason))
+
+    # -- events -----------------------------------------------------------------------------
+    def pose(self, pose: Pose, now: float, t_in: float = 0.0) -> None:
+        """A fresh pose (``now``: wall time it arrived)."""
+        self.last_pose_wall = now
+        self._link_quality(pose.t_s, now)
+        self._timesync(pose)
+        if self.done:
+            return
+        if self.phase is Phase.PRESTREAM:
+            self._setpoint(0.0, 0.0)  # stream before the mode request (PX4 needs > 1 s)
+            return
+        if self.phase not in (Phase.READY, Phase.ACTIVE):
+            return
+        self._maybe_recover()
+        active = self.engaged
+        if self.latch is not Latch.OFF:
+            if not active:
+                self.latch = Latch.RELEASED
+            elif self.latch is Latch.RELEASED:
+                self.latch = Latch.OFF
+                self._say(
+                    logging.INFO,
+                    f"the vehicle is in {self.guided_name} again with a fresh pose: "
+                    "guidance resumes",
+                )
+            else:
+                return
+        if not active:
+            if self.phase is Phase.ACTIVE and self.paused_since is None:
+                self.paused_since = pose.t_s
+                self.counters.pauses += 1
+                self._paused()
+            assert self.profile is not None
+            if self.mission_t0 is None or self.profile.name == "px4":
+                # before the mission (and on PX4, whose OFFBOARD needs a live stream to be
+                # re-entered) a stop setpoint answers each pose: the vehicle holds still if
+                # the pilot switches over before guidance takes it
+                self._setpoint(0.0, 0.0)
+            return
+        if self.mission_t0 is None:
+            self._start_mission(pose)
+        if self.paused_since is not None:
+            assert self.mission_t0 is not None
+            self.mission_t0 += pose.t_s - self.paused_since  # the clock stood still
+            self.paused_since = None
+            self._say(logging.INFO, f"back in {self.guided_name}: guidance resumes")
+            if self.guidance is not None:
+                self.guidance.reset()
+            if self.monitor is not None:
+                self.monitor.reset()
+        self.phase = Phase.ACTIVE
+        assert self.mission_t0 is not None
+        t = pose.t_s - self.mission_t0
+        dt = (pose.t_s - self.last_step_t) if self.last_step_t is not None else self.scenario.dt_s
+        if not 0.0 < dt <= 1.0:
+            dt = self.scenario.dt_s
+        self.last_step_t = pose.t_s
+        self._guide(pose, t, dt)
+
+    def tick(self, now: float) -> None:
+        """The timer :meth:`deadline` asked for: a pose gone stale fails safe."""
+        if self.phase is not Phase.ACTIVE or self.paused_since is not None or self.done:
+            return
+        if self.latch is not Latch.OFF or self.last_pose_wall is None:
+            return
+        age = now - self.last_pose_wall
+        if age > self.wall_stale_s:
+            self._fail_safe(
+                f"POSE STALE: no fresh pose for {age:.2f} s (limit {self.wall_stale_s:.2f} s)"
+            )
+
+    def deadline(self) -> float | None:
+        """The wall time :meth:`tick` is next due (None: no timer needed)."""
+        if self.phase is not Phase.ACTIVE or self.paused_since is not None or self.done:
+            return None
+        if self.latch is not Latch.OFF or self.last_pose_wall is None:
+            return None
+        return self.last_pose_wall + self.wall_stale_s * 1.0001
+
+    def loop_delay(self, delay_s: float, now: float) -> None:
+        """A TIMESYNC answer: the loop is ``delay_s`` old on the autopilot's clock."""
+        if self.phase is not Phase.ACTIVE or self.latch is not Latch.OFF:
+            return
+        svc = self.svc
+        if delay_s > svc.loop_delay_max_s:
+            self._fail_safe(
+                f"LOOP DELAY {1000 * delay_s:.0f} ms (limit "
+                f"{1000 * svc.loop_delay_max_s:.0f} ms): the law would steer on stale data"
+            )
+        elif delay_s > svc.loop_delay_warn_s and now - self.delay_warned_wall > WARN_EVERY_S:
+            self.delay_warned_wall = now
+            self._say(
+                logging.WARNING,
+                f"LINK QUALITY: the loop is {1000 * delay_s:.0f} ms old when its setpoint "
+                "arrives (autopilot clock); the law assumes none",
+            )
+
+    def restart(self) -> None:
+        """The autopilot's clock went back: it restarted."""
+        started = self.mission_t0 is not None
+        self.actions.append(Command("cancel"))  # commands meant for the old autopilot
+        self.latch = Latch.OFF
+        self.reconfigure = True
+        self.mission_t0 = None
+        self.last_step_t = None
+        self.paused_since = None
+        self.pose_times.clear()
+        if self.guidance is not None:
+            self.guidance.reset()
+        if self.monitor is not None:
+            self.monitor.reset()
+        if not started:
+            return
+        self.resume_at = self.mission_t
+        self.phase = Phase.READY
+        if self.svc.after_restart == "abort":
+            self._say(
+                logging.ERROR,
+                "AUTOPILOT RESTARTED mid-mission (its clock went back): guidance stops; "
+                "after_restart is abort",
+            )
+            self._finish("autopilot restarted: mission aborted")
+            return
+        self._say(
+            logging.ERROR,
+            f"AUTOPILOT RESTARTED mid-mission: no setpoints until it is in {self.guided_name} "
+            f"and armed again; the mission resumes at t = {self.mission_t:.1f} s",
+        )
+        self.need_engage = True
+
+    def failsafe_answered(self) -> None:
+        """The failsafe mode request is over (answered or timed out)."""
+        after = self.svc.after_failsafe
+        if after == "abort":
+            self._finish("fail-safe stop: mission aborted (after_failsafe is abort)")
+        elif after == "resume":
+            self.need_engage = True
+
+    def engage_failed(self) -> None:
+        """An engage after a fail-safe or restart failed: try again when healthy."""
+        self.need_engage = True
+
+    # -- inside -----------------------------------------------------------------------------
+    def _paused(self) -> None:
+        if self.pause_ends_run:
+            self._finish("the pilot left GUIDED or disarmed: identification aborted")
+            return
+        self._say(logging.WARNING, "vehicle left GUIDED/armed: guidance paused (no setpoints)")
+
+    def _maybe_recover(self) -> None:
+        """After a fail-safe or a restart, once the pose has been fresh for a second, ask for
+        the guided mode (and arming) again, if the user let us."""
+        if not self.need_engage or not self.may_engage or self.latch is Latch.LATCHED:
+            return
+        times = self.pose_times
+        if len(times) < 2 or times[-1] - times[0] < RECOVER_HEALTHY_S:
+            return
+        delay = self.tel.loop_delay_s
+        if delay is not None and delay > self.svc.loop_delay_max_s:
+            return  # the loop is still too slow to steer with
+        self.need_engage = False
+        self._say(
+            logging.WARNING, f"the pose is healthy again: asking for {self.guided_name} to resume"
+        )
+        self.actions.append(Command("engage", reconfigure=self.reconfigure))
+        self.reconfigure = False
+
+    def _guide(self, pose: Pose, t: float, dt: float) -> None:
+        state = self._mission_frame(pose)
+        if self.controller is not None:
+            sp = self.controller(pose, state, t, dt)
+            self.actions.append(sp)
+            self.counters.setpoints += 1
+            self.counters.steps += 1
+            self.mission_t = t
+            if t >= self.scenario.duration_s:
+                self._finish("mission complete")
+            return
+        assert self.guidance is not None
+        sc = self.scenario
+        points = (
+            self.tel.obstacle_points(pose.t_s, self.svc.obstacle_expiry_s)
+            if sc.avoidance is not None
+            else ()
+        )
+        step = self.guidance.step(t, state, points, dt)
+        cmd = step.command
+        self.actions.append(Setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s, step, t, state))
+        self.counters.setpoints += 1
+        if self.monitor is not None:
+            self._watch_following(pose, t, state.speed_m_s, cmd.speed_m_s, cmd.yaw_rate_rad_s)
+        self.counters.steps += 1
+        self.mission_t = t
+        self.nearest_m = cmd.obstacle.nearest_m if cmd.obstacle else math.inf
+        if t >= sc.duration_s or (
+            step.match.at_end and state.speed_m_s < 0.05 and sc.trajectory is None
+        ):
+            self._finish("mission complete")
+
+    def _watch_following(
+        self, pose: Pose, t: float, speed_m_s: float, speed_cmd: float, yaw_rate_cmd: float
+    ) -> None:
+        """Feed the control-authority monitor; say loudly when a channel stops (or starts
+        again) following, and act as ``service.on_not_following`` says."""
+        assert self.monitor is not None
+        svc = self.svc
+        c = self.tel.counters
+        disorder = c.out_of_order + c.duplicates
+        if self.pose_loss > svc.link_warn_loss or disorder != self.disorder_seen:
+            # frames are being lost (LINK QUALITY says so) or come late: the vehicle answers
+            # setpoints that never arrived, held ones or stale ones; the link, not the vehicle,
+            # is to blame, and a whole clean window is needed before a verdict
+            self.disorder_seen = disorder
+            self.monitor.reset()
+            return
+        for v in self.monitor.update(
+            pose.t_s, speed_cmd, yaw_rate_cmd, speed_m_s, pose.yaw_rate_rad_s
+        ):
+            if v.following:
+                self._say(
+                    logging.WARNING, f"the vehicle follows the {v.channel} again: {v.describe()}"
+                )
+                continue
+            if v.channel not in self.not_following:
+                self.not_following.append(v.channel)
+            failsafe = svc.on_not_following == "failsafe"
+            self._say(
+                logging.ERROR,
+                f"NOT FOLLOWING at t = {t:.1f} s: {v.describe()}; not the autopilot's limits "
+                f"({self.limits.describe()})"
+                + (": stopping (on_not_following is failsafe)" if failsafe else ""),
+            )
+            if failsafe and self.latch is Latch.OFF:
+                self._fail_safe(f"NOT FOLLOWING the {v.channel}")
+
+    def _setpoint(self, speed: float, yaw_rate: float) -> None:
+        self.actions.append(Setpoint(speed, yaw_rate))
+        self.counters.setpoints += 1
+
+    def stop(self) -> None:
+        """Stop setpoints (a few, in case one is lost)."""
+        for _ in range(STOP_SETPOINTS):
+            self._setpoint(0.0, 0.0)
+
+    def _fail_safe(self, reason: str) -> None:
+        """Stop now, then the failsafe mode; no setpoint until the vehicle has left the
+        guided mode and come back (with failsafe NONE there is no mode change to wait for)."""
+        self.latch = Latch.RELEASED if self.svc.failsafe_mode == "NONE" else Latch.LATCHED
+        self.paused_since = self.tel.pose.t_s if self.tel.pose else None
+        self.counters.stale_stops += 1
+        self._say(
+            logging.ERROR, f"{reason}: stop setpoint sent, asking for {self.svc.failsafe_mode}"
+        )
+        self.stop()
+        self.actions.append(Command("failsafe"))
+
+    def _start_mission(self, pose: Pose) -> None:
+        m = self.scenario.mission
+        if self.resume_at is not None:  # after an autopilot restart: the clock goes on
+            self.mission_t0 = pose.t_s - self.resume_at
+            self.resume_at = None
+            self._say(
+                logging.INFO, f"mission {m.name} resumes at t = {pose.t_s - self.mission_t0:.1f} s"
+            )
+            return
+        self.mission_t0 = pose.t_s
+        if self.svc.anchor == "start":
+            s = m.vehicle.start
+            # mission frame -> NED: rotate by (psi_actual - psi_start) about the start point
+            self.frame = (pose.x_m, pose.y_m, pose.heading_rad, s.x_m, s.y_m, s.heading_rad)
+        self._say(
+            logging.INFO,
+            f"mission {m.name} starts (t0 = {pose.t_s:.2f} s autopilot time, "
+            f"anchor {self.svc.anchor})",
+        )
+
+    def _mission_frame(self, pose: Pose) -> VehicleState:
+        x, y, h = pose.x_m, pose.y_m, pose.heading_rad
+        vx, vy = pose.vx_m_s, pose.vy_m_s
+        if self.frame is not None:
+            px, py, ph, sx, sy, sh = self.frame
+            rot = sh - ph
+            c, s = math.cos(rot), math.sin(rot)
+            dx, dy = x - px, y - py
+            x, y = sx + c * dx - s * dy, sy + s * dx + c * dy
+            vx, vy = c * vx - s * vy, s * vx + c * vy
+            h = h + rot
+        return reported_state(x, y, math.atan2(math.sin(h), math.cos(h)), vx, vy)
+
+    def _timesync(self, pose: Pose) -> None:
+        """Once a second of autopilot time, a TIMESYNC stamped with the newest pose's
+        autopilot time; its answer (:meth:`loop_delay`) gives the age of the loop."""
+        if pose.t_s - self.last_timesync_t < TIMESYNC_PERIOD_S and pose.t_s >= self.last_timesync_t:
+            return
+        self.last_timesync_t = pose.t_s
+        self.actions.append(Timesync(int(pose.t_s * 1e9)))
+
+    def _link_quality(self, t_s: float, now: float) -> None:
+        """Share of pose frames missing over the last few seconds (autopilot time); a loud
+        warning past ``service.link_warn_loss``."""
+        times = self.pose_times
+        if times and 0.0 < t_s - times[-1] < self.min_pose_interval:
+            self.min_pose_interval = t_s - times[-1]  # the autopilot's real rate may be lower
+        times.append(t_s)
+        while times and times[0] < t_s - LINK_WINDOW_S:
+            times.popleft()
+        if len(times) < 10 or times[-1] - times[0] < 0.5 * LINK_WINDOW_S:
+            return
+        measured = self.min_pose_interval if math.isfinite(self.min_pose_interval) else 0.0
+        interval = max(1.0 / self.pose_rate_hz, measured)
+        expected = (times[-1] - times[0]) / interval + 1.0
+        self.pose_loss = max(0.0, 1.0 - len(times) / expected)
+        if self.pose_loss > self.svc.link_warn_loss and now - self.link_warned_wall > WARN_EVERY_S:
+            self.link_warned_wall = now
+            self._say(
+                logging.WARNING,
+                f"LINK QUALITY: {100 * self.pose_loss:.0f}% of pose frames missing over the "
+                f"last {LINK_WINDOW_S:.0f} s; guidance goes on only while poses stay fresh "
+                f"(stale after {self.stale_s:.2f} s)",
+            )
+            # another client (a GCS) may have lowered the autopilot's stream rates: ask again
+            if self.phase is Phase.ACTIVE:
+                self.actions.append(Command("rates"))

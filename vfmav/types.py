@@ -1,0 +1,130 @@
+"""The types the core shares: the vehicle's state, the reference point, the limits and the
+command the law makes. A leaf module (it imports nothing of vfmav): law, reference, model,
+guidance and the service all speak these.
+
+One frame for all of them: local NED (x north, y east, metres), headings clockwise from north
+(rad), yaw rate positive turning right (rad/s), speeds in m/s; SI units throughout.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleForce:
+    """The repulsion of one step: which side, how far the push, the lateral force (NED)."""
+
+    side: Literal["left", "right", "none"]
+    push_m: float
+    lateral_force: float
+    nearest_m: float
+    theta_left_rad: float
+    theta_right_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Where the vehicle is: NED position (m), heading (rad), forward speed (m/s).
+
+    ``course_rad`` and ``ground_speed_m_s`` are the direction and size of the measured
+    velocity, when there is one; the paper's form ignores them (see
+    :func:`vfmav.guidance.Guidance.step` for how the autopilot form uses them).
+    """
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_m_s: float
+    course_rad: float | None = None
+    ground_speed_m_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ReferencePoint:
+    """The reference point P with its heading, speed, yaw rate and speed rate."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_m_s: float
+    yaw_rate_rad_s: float
+    accel_m_s2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Saturation:
+    """Which limits bound the command in one step."""
+
+    speed_low: bool = False
+    speed_high: bool = False
+    accel: bool = False
+    yaw_rate: bool = False
+
+    @property
+    def any(self) -> bool:
+        return self.speed_low or self.speed_high or self.accel or self.yaw_rate
+
+
+NO_SATURATION = Saturation()
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Vehicle limits, applied once to every command. Infinite = no limit."""
+
+    speed_min_m_s: float = 0.0
+    speed_max_m_s: float = math.inf
+    yaw_rate_max_rad_s: float = math.inf
+    accel_max_m_s2: float = math.inf
+
+    def apply(
+        self, speed_m_s: float, yaw_rate_rad_s: float, previous_speed_m_s: float, dt_s: float
+    ) -> tuple[float, float, Saturation]:
+        """Clamp a raw command; return (speed, yaw rate, what bound).
+
+        The acceleration limit bounds the change from ``previous_speed_m_s``, the last speed
+        commanded (or the measured speed when there is none): a slew limit on the setpoint.
+        """
+        v = speed_m_s
+        accel = False
+        dv_max = self.accel_max_m_s2 * dt_s
+        if v > previous_speed_m_s + dv_max:
+            v, accel = previous_speed_m_s + dv_max, True
+        elif v < previous_speed_m_s - dv_max:
+            v, accel = previous_speed_m_s - dv_max, True
+        low = v < self.speed_min_m_s
+        high = v > self.speed_max_m_s
+        v = min(max(v, self.speed_min_m_s), self.speed_max_m_s)
+        w_max = self.yaw_rate_max_rad_s
+        sat_w = abs(yaw_rate_rad_s) > w_max
+        w = max(-w_max, min(w_max, yaw_rate_rad_s))
+        if not (low or high or accel or sat_w):
+            return v, w, NO_SATURATION
+        return v, w, Saturation(low, high, accel and not (low or high), sat_w)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What to send (speed, yaw rate) and how it was made."""
+
+    speed_m_s: float
+    yaw_rate_rad_s: float
+    raw_speed_m_s: float
+    raw_yaw_rate_rad_s: float
+    saturation: Saturation
+    spring: tuple[float, float] = (0.0, 0.0)
+    drag: tuple[float, float] = (0.0, 0.0)
+    centripetal: tuple[float, float] = (0.0, 0.0)
+    force_forward: float = 0.0
+    force_lateral: float = 0.0
+    obstacle: ObstacleForce | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+    speed_state_m_s: float | None = None
+    """The autopilot form's internal speed state after this step (None in the paper form)."""
+
+    @property
+    def saturated(self) -> bool:
+        return self.saturation.any
