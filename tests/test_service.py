@@ -150,6 +150,7 @@ def test_stale_pose_stops_the_vehicle_and_asks_for_hold(tmp_path: Path) -> None:
         gcs = connect(s.tcp(), source_system=250)
         until_moving(gcs)
         # the pose stream dies (the autopilot stops sending LOCAL_POSITION_NED)
+        t_dead = time.time()
         gcs.mav.command_long_send(
             1,
             1,
@@ -164,13 +165,20 @@ def test_stale_pose_stops_the_vehicle_and_asks_for_hold(tmp_path: Path) -> None:
             0,
         )
         wait_for(lambda: heartbeat_mode(gcs)[0] == HOLD, 10.0, "HOLD after a stale pose")
+        t_term = time.time()
         code, err = stop(svc)
         gcs.close()
     assert code == 0
     assert "POSE STALE" in err
+    # the fail-safe's own stop: sent after the stream died and before SIGTERM (whose stop
+    # setpoints, and the ones streamed before the mode request, do not count)
     msgs = setpoints(tlog_messages(tmp_path / "e2e_circle.tlog"))
-    stops = [m for m in msgs if m.vx == 0.0 and m.yaw_rate == 0.0]
-    assert stops, "no stop setpoint"
+    moving = [m for m in msgs if m._timestamp < t_dead and m.vx > 0.0]
+    assert moving, "the vehicle was never commanded to move"
+    after = [m for m in msgs if t_dead <= m._timestamp < t_term]
+    first_stop = next((i for i, m in enumerate(after) if (m.vx, m.yaw_rate) == (0.0, 0.0)), None)
+    assert first_stop is not None, "no stop setpoint when the pose went stale"
+    assert all((m.vx, m.yaw_rate) == (0.0, 0.0) for m in after[first_stop:])
 
 
 def test_a_second_system_sending_positions_is_ignored(tmp_path: Path) -> None:

@@ -1,0 +1,253 @@
+"""The service's state machine without sockets: real MAVLink messages (pymavlink's codec,
+encoded and decoded) go into the telemetry, events into the core, and what comes out is
+its actions."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import pytest
+from conftest import config
+
+from vfmav.guidance import build
+from vfmav.mavlink import codec as mc
+from vfmav.mavlink.autopilot import ARDUPILOT, AutopilotLimits
+from vfmav.mavlink.telemetry import Telemetry
+from vfmav.mission import load
+from vfmav.service.core import (
+    STOP_SETPOINTS,
+    Command,
+    Finish,
+    Latch,
+    Phase,
+    Say,
+    ServiceCore,
+    Setpoint,
+    Timesync,
+)
+
+GUIDED, HOLD = ARDUPILOT.guided_mode, ARDUPILOT.hold_mode
+STALE_S = 0.5
+PERIOD_S = 0.02
+
+
+class Rig:
+    """An autopilot made of messages, a telemetry and a core, on a clock of our own."""
+
+    def __init__(self, overrides: tuple[str, ...] = ()) -> None:
+        mission = load(config("paper_line"), list(overrides))
+        self.scenario = build(mission)
+        self.tel = Telemetry()
+        self.core = ServiceCore(self.scenario, self.tel, STALE_S)
+        self.core.profile = ARDUPILOT
+        self.ap = mc.Codec(1, 1)
+        self.rx = mc.Codec(0, 0)
+        self.t_s = 100.0  # autopilot time (a restart sends it back to near 0)
+        self.wall = 100.0
+        self.heartbeat(HOLD, armed=False)
+        self.core.begin(self.scenario, AutopilotLimits(), PERIOD_S)
+        self.core.enter(Phase.READY)
+        self.x = 0.0
+
+    def feed(self, msg: Any) -> None:
+        (decoded,) = self.rx.feed(self.ap.encode(msg))  # through the wire format
+        self.tel.accept(decoded)
+        if self.tel.restarted:  # as the shell does after every message
+            self.tel.restarted = False
+            self.core.restart()
+
+    def heartbeat(self, mode: int, armed: bool) -> None:
+        flags = mc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mc.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        )
+        m = self.ap.mav
+        self.feed(m.heartbeat_encode(mc.MAV_TYPE_GROUND_ROVER, 3, flags, mode, 4))
+
+    def pose(self, advance: bool = True) -> list[Any]:
+        """One pose frame (ATTITUDE then LOCAL_POSITION_NED) a period on; its actions (a
+        frame that makes no pose, the first after a restart, has only the restart's)."""
+        if advance:
+            self.t_s += PERIOD_S
+            self.wall += PERIOD_S
+            self.x += 5.0 * PERIOD_S
+        ms = mc.s_to_ms(self.t_s)
+        m = self.ap.mav
+        self.feed(m.attitude_encode(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        before = self.tel.counters.poses
+        self.feed(m.local_position_ned_encode(ms, self.x, 0.0, 0.0, 5.0, 0.0, 0.0))
+        if self.tel.counters.poses == before + 1:
+            assert self.tel.pose is not None
+            self.core.pose(self.tel.pose, self.wall)
+        return self.drain()
+
+    def drain(self) -> list[Any]:
+        out, self.core.actions = self.core.actions, []
+        return [a for a in out if not isinstance(a, Timesync)]
+
+
+def setpoints(actions: list[Any]) -> list[Setpoint]:
+    return [a for a in actions if isinstance(a, Setpoint)]
+
+
+def said(actions: list[Any], level: int = logging.DEBUG) -> list[str]:
+    return [a.text for a in actions if isinstance(a, Say) and a.level >= level]
+
+
+def engaged(rig: Rig) -> Rig:
+    rig.heartbeat(GUIDED, armed=True)
+    return rig
+
+
+def test_before_the_vehicle_is_engaged_each_pose_gets_a_stop_and_no_mission() -> None:
+    rig = Rig()
+    for _ in range(5):
+        (sp,) = setpoints(rig.pose())
+        assert (sp.speed_m_s, sp.yaw_rate_rad_s, sp.step) == (0.0, 0.0, None)
+    assert rig.core.mission_t0 is None and rig.core.phase is Phase.READY
+    assert rig.core.deadline() is None  # nothing to watch yet
+
+
+def test_engaged_it_starts_the_mission_and_guides_every_pose() -> None:
+    rig = engaged(Rig())
+    first = rig.pose()
+    assert any("starts" in s for s in said(first))
+    for _ in range(10):
+        (sp,) = setpoints(rig.pose())
+        assert sp.step is not None and sp.speed_m_s > 0.0
+    assert rig.core.phase is Phase.ACTIVE
+    assert rig.core.mission_t == pytest.approx(10 * PERIOD_S)
+    assert rig.core.counters.steps == 11
+
+
+def test_leaving_guided_pauses_and_the_mission_clock_stands_still() -> None:
+    rig = engaged(Rig())
+    for _ in range(10):
+        rig.pose()
+    t_paused = rig.core.mission_t
+    rig.heartbeat(HOLD, armed=True)
+    actions = rig.pose()
+    assert setpoints(actions) == []  # ArduPilot: nothing while the pilot has it
+    assert any("paused" in s for s in said(actions, logging.WARNING))
+    for _ in range(50):  # a second in HOLD
+        assert setpoints(rig.pose()) == []
+    assert rig.core.deadline() is None  # paused: a quiet link is no fault
+    engaged(rig)
+    actions = rig.pose()
+    assert any("resumes" in s for s in said(actions))
+    # the clock went on from where it stood, not by the second spent in HOLD
+    assert rig.core.mission_t == pytest.approx(t_paused + PERIOD_S)
+    assert rig.core.counters.pauses == 1
+
+
+def test_a_stale_pose_stops_the_vehicle_asks_for_the_failsafe_and_latches() -> None:
+    rig = engaged(Rig())
+    for _ in range(5):
+        rig.pose()
+    deadline = rig.core.deadline()
+    assert deadline == pytest.approx(rig.wall + STALE_S, rel=1e-3)
+    rig.core.tick(deadline - 0.01)  # early: nothing
+    assert rig.drain() == []
+    rig.core.tick(deadline + 0.01)
+    actions = rig.drain()
+    stops = setpoints(actions)
+    assert len(stops) == STOP_SETPOINTS and all(s.speed_m_s == 0.0 for s in stops)
+    assert Command("failsafe") in actions
+    assert any("POSE STALE" in s for s in said(actions, logging.ERROR))
+    assert rig.core.latch is Latch.LATCHED and rig.core.deadline() is None
+    # fresh poses while still in GUIDED: the latch holds, no setpoint
+    rig.wall += 1.0
+    assert setpoints(rig.pose()) == []
+    # the failsafe mode shows, then the pilot (or the service) puts it back in GUIDED
+    rig.heartbeat(HOLD, armed=True)
+    rig.pose()
+    assert rig.core.latch is Latch.RELEASED
+    engaged(rig)
+    actions = rig.pose()
+    assert rig.core.latch is Latch.OFF
+    assert any("guidance resumes" in s for s in said(actions))
+    assert setpoints(actions)[0].step is not None
+
+
+def test_after_a_failsafe_the_service_asks_to_engage_once_the_pose_is_healthy() -> None:
+    rig = engaged(Rig())
+    rig.core.may_engage = True
+    for _ in range(5):
+        rig.pose()
+    rig.core.tick(rig.wall + 1.0)
+    rig.drain()
+    rig.core.failsafe_answered()  # after_failsafe: resume (the mission's default)
+    assert rig.core.need_engage
+    rig.heartbeat(HOLD, armed=True)
+    asked = []
+    for _ in range(70):  # 1.4 s of healthy poses
+        asked += [a for a in rig.pose() if isinstance(a, Command)]
+    assert asked == [Command("engage")]  # once, after a second of them
+
+
+def test_after_failsafe_abort_the_run_ends() -> None:
+    rig = engaged(Rig(("service.after_failsafe=abort",)))
+    rig.pose()
+    rig.core.tick(rig.wall + 1.0)
+    rig.drain()
+    rig.core.failsafe_answered()
+    (finish,) = [a for a in rig.drain() if isinstance(a, Finish)]
+    assert "aborted" in finish.reason and rig.core.done
+
+
+def test_a_loop_too_old_fails_safe_and_a_slow_one_warns_once() -> None:
+    rig = engaged(Rig())
+    rig.pose()
+    svc = rig.scenario.mission.service
+    rig.core.loop_delay(svc.loop_delay_warn_s + 0.01, rig.wall)
+    rig.core.loop_delay(svc.loop_delay_warn_s + 0.01, rig.wall + 1.0)
+    assert len(said(rig.drain(), logging.WARNING)) == 1
+    rig.core.loop_delay(svc.loop_delay_max_s + 0.01, rig.wall + 2.0)
+    actions = rig.drain()
+    assert any("LOOP DELAY" in s for s in said(actions, logging.ERROR))
+    assert Command("failsafe") in actions
+
+
+def test_an_autopilot_restart_mid_mission_ends_the_run_by_default() -> None:
+    rig = engaged(Rig())
+    for _ in range(10):
+        rig.pose()
+    rig.t_s = 0.5  # its clock went back
+    actions = rig.pose(advance=False)
+    assert Command("cancel") in actions
+    assert any("AUTOPILOT RESTARTED" in s for s in said(actions, logging.ERROR))
+    assert any(isinstance(a, Finish) for a in actions)
+    assert rig.core.exit_reason == "autopilot restarted: mission aborted"
+
+
+def test_after_a_restart_with_resume_the_mission_clock_goes_on() -> None:
+    rig = engaged(Rig(("service.after_restart=resume",)))
+    rig.core.may_engage = True
+    for _ in range(10):
+        rig.pose()
+    t_before = rig.core.mission_t
+    rig.t_s = 0.5
+    rig.pose(advance=False)
+    assert rig.core.phase is Phase.READY and rig.core.need_engage
+    rig.heartbeat(HOLD, armed=False)  # a restarted autopilot: disarmed
+    commands = []
+    for _ in range(60):
+        commands += [a for a in rig.pose() if isinstance(a, Command)]
+    assert commands == [Command("engage", reconfigure=True)]
+    engaged(rig)
+    actions = rig.pose()
+    assert any("resumes at t" in s for s in said(actions))
+    assert rig.core.mission_t == pytest.approx(t_before, abs=1e-9)
+
+
+def test_the_mission_ends_at_its_duration() -> None:
+    rig = engaged(Rig(("sim.duration_s=0.5",)))
+    finished = []
+    for _ in range(40):
+        finished += [a for a in rig.pose() if isinstance(a, Finish)]
+        if finished:
+            break
+    assert finished == [Finish("mission complete")]
+    assert rig.core.mission_t >= 0.5 - 1e-9
+    assert math.isclose(rig.core.mission_t, 0.5, abs_tol=PERIOD_S)
