@@ -524,6 +524,33 @@ class Autopilot:
         self._check_collisions()
         self.emit_due(self.t_us)
 
+    def advance(self) -> None:
+        """Physics up to the next moment anything is due: one step, or (a vehicle whose model
+        is exact over any step, an ArduPilot-style yaw-rate target, no obstacle to collide
+        with on the way) the same steps merged into one. Lockstep's fast path: the command
+        is held until the next pose frame is answered anyway."""
+        n = 1
+        merge = (
+            self.vehicle.exact_over_any_step
+            and self.target.bearing_rad is None
+            and not self.cfg.world.obstacles
+            and not self.hold_start
+            and self.guided_active
+        )
+        if merge:
+            n = max(1, -(-(self._next_any - self.t_us) // self.dt_us))
+            if self.last_setpoint_us is not None:  # the guided timeout falls on a step too
+                timeout_us = self.last_setpoint_us + round(self.guided_timeout_s * 1e6)
+                if timeout_us > self.t_us:
+                    n = min(n, max(1, -(-(timeout_us - self.t_us) // self.dt_us)))
+        if n == 1:
+            self.step()
+            return
+        speed, rate = self._command()
+        self.state = self.vehicle.step(self.state, speed, rate, n * self.dt_us / 1e6)
+        self.t_us += n * self.dt_us
+        self.emit_due(self.t_us)
+
     def idle(self, clock_us: int) -> None:
         """Time stands still (lockstep before the loop closes): telemetry keeps coming on
         the ``clock_us`` schedule, stamped with the frozen simulated time."""

@@ -231,7 +231,10 @@ class SitlServer:
             if lockstepping and self.awaiting_reply:
                 await self._await_reply(loop, p.lockstep_timeout_s)
                 since_yield = 0
-            ap.step()
+            if lockstepping:
+                ap.advance()
+            else:
+                ap.step()
             if self.faults is not None:
                 self.up.release(self.link_us, self._receive_frame)
             self.flush()

@@ -12,6 +12,10 @@ import ast
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
 
 _FUNCS: dict[str, Callable[[float], float]] = {
     "sin": math.sin,
@@ -82,6 +86,35 @@ def _eval(node: ast.AST, t: float) -> float:
     return float(_FUNCS[node.func.id](_eval(node.args[0], t)))
 
 
+_UFUNCS: dict[str, Callable[[Any], Any]] = {
+    "sin": np.sin,
+    "cos": np.cos,
+    "tan": np.tan,
+    "exp": np.exp,
+    "sqrt": np.sqrt,
+    "abs": np.abs,
+}
+
+
+def _eval_array(node: ast.AST, t: npt.NDArray[np.float64]) -> Any:
+    """The same walk as :func:`_eval`, over an array of ``t`` at once (numpy's functions)."""
+    if isinstance(node, ast.Constant):
+        assert isinstance(node.value, int | float)  # checked by _check
+        return float(node.value)
+    if isinstance(node, ast.Name):
+        return t if node.id == "t" else _CONSTS[node.id]
+    if isinstance(node, ast.BinOp):
+        a, b = _eval_array(node.left, t), _eval_array(node.right, t)
+        if isinstance(node.op, ast.Pow):
+            return np.power(np.asarray(a, dtype=float), b)
+        return _BINOPS[type(node.op)](a, b)
+    if isinstance(node, ast.UnaryOp):
+        v = _eval_array(node.operand, t)
+        return -v if isinstance(node.op, ast.USub) else v
+    assert isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+    return _UFUNCS[node.func.id](_eval_array(node.args[0], t))
+
+
 @dataclass(frozen=True)
 class Expression:
     """A checked expression of ``t``; call it to evaluate."""
@@ -97,6 +130,21 @@ class Expression:
         if not math.isfinite(value):
             raise ExpressionError(f"{self.text!r} is not finite at t={t}")
         return value
+
+    def array(self, t: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """The expression at every ``t`` (a trajectory's samples) in one pass; where that
+        does not give finite numbers, each sample is evaluated alone, which names the first
+        one that cannot be."""
+        with np.errstate(all="ignore"):
+            try:
+                values = np.broadcast_to(
+                    np.asarray(_eval_array(self._tree, t), dtype=float), t.shape
+                )
+            except (ArithmeticError, ValueError, TypeError):
+                values = np.full(t.shape, np.nan)
+        if not np.all(np.isfinite(values)):
+            return np.array([self(float(x)) for x in t])
+        return np.array(values)
 
 
 def parse(text: str, allow_t: bool = True) -> Expression:

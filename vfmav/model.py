@@ -138,6 +138,12 @@ class Unicycle:
     lags: Lags = Lags()
     inner: InnerLoop = IDEAL_LOOP
 
+    @property
+    def exact_over_any_step(self) -> bool:
+        """No lag, no inner loop, no acceleration limit: a held command moves the vehicle
+        along one exact arc, so one step of ``n dt`` is ``n`` steps of ``dt``."""
+        return self.inner.ideal and self.lags == Lags() and math.isinf(self.limits.accel_max_m_s2)
+
     def step(
         self, state: UnicycleState, speed_cmd_m_s: float, yaw_rate_cmd_rad_s: float, dt_s: float
     ) -> UnicycleState:

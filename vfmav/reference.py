@@ -45,6 +45,15 @@ class Segment:
     yaw_rate: Callable[[float], float]
 
 
+def _samples(f: Callable[[float], float], t: FloatArray) -> FloatArray:
+    """``f`` at every ``t``: in one pass for a mission's expression, else one by one."""
+    array = getattr(f, "array", None)
+    if array is not None:
+        values: FloatArray = array(t)
+        return values
+    return np.array([f(float(x)) for x in t])
+
+
 @dataclass(frozen=True)
 class Pose2D:
     x_m: float
@@ -68,7 +77,7 @@ class Trajectory:
             n = max(1, math.ceil(seg.duration_s / TRAJECTORY_STEP_S))
             t = np.linspace(t0, t0 + seg.duration_s, n + 1)
             ts.append(t)
-            ws.append(np.array([seg.yaw_rate(float(x)) for x in t]))
+            ws.append(_samples(seg.yaw_rate, t))
             vs.append(np.full(n + 1, seg.speed_m_s))
             t0 += seg.duration_s
         # Each segment's grid starts where the previous ended: duplicate knots carry the jump.
@@ -251,8 +260,9 @@ class Path:
     def distances(self, px: FloatArray, py: FloatArray, chunk: int = 64) -> FloatArray:
         """Distance from each point to the nearest point of the whole path.
 
-        Exact: segments are grouped in chunks with a bounding circle each; only the chunks
-        whose lower bound beats the best upper bound are searched segment by segment.
+        Exact: segments are grouped in chunks with a bounding circle each; for each block of
+        points, only the chunks whose lower bound beats some point's best upper bound are
+        searched segment by segment.
         """
         n = self.n_segments
         starts = np.arange(0, n, chunk)
@@ -268,16 +278,19 @@ class Path:
         ax, ay = self.x[:-1], self.y[:-1]
         dx, dy = np.diff(self.x), np.diff(self.y)
         inv = np.asarray(self._inv)
+        px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
         out = np.empty(len(px))
-        for i, (qx, qy) in enumerate(zip(px.tolist(), py.tolist(), strict=True)):
-            dc = np.hypot(cx - qx, cy - qy)
-            upper = float(np.min(dc + rad))
-            cand = np.nonzero(dc - rad <= upper)[0]
+        block = 64  # points searched together: a run's neighbours share their candidates
+        for b0 in range(0, len(px), block):
+            qx, qy = px[b0 : b0 + block, None], py[b0 : b0 + block, None]
+            dc = np.hypot(cx[None, :] - qx, cy[None, :] - qy)
+            upper = np.min(dc + rad[None, :], axis=1, keepdims=True)
+            cand = np.nonzero(np.any(dc - rad[None, :] <= upper, axis=0))[0]
             idx = np.concatenate([np.arange(starts[c], ends[c]) for c in cand])
             u = np.clip(((qx - ax[idx]) * dx[idx] + (qy - ay[idx]) * dy[idx]) * inv[idx], 0, 1)
             ex = ax[idx] + u * dx[idx] - qx
             ey = ay[idx] + u * dy[idx] - qy
-            out[i] = math.sqrt(float(np.min(ex * ex + ey * ey)))
+            out[b0 : b0 + block] = np.sqrt(np.min(ex * ex + ey * ey, axis=1))
         return out
 
     def cursor(self) -> PathCursor:
