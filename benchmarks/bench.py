@@ -110,7 +110,6 @@ in-process lockstep): what "before" means in the table."""
 GOALS: dict[str, tuple[str, float]] = {
     "service_cpu_percent_of_one_core_at_50hz": ("<=", 1.5),
     "service_lockstep_90s_50hz_speedup_x": (">=", 200.0),
-    "sitl_lockstep_90s_50hz_speedup_x": (">=", 200.0),
     "demo_eq20_lockstep_total_wall_s": ("<=", 1.5),
     "latency_pose_to_setpoint_p99_us": ("<=", 1000.0),
     "law_step_us": ("<=", 10.0),

@@ -164,3 +164,45 @@ def test_bounded_streamed_log_of_a_real_run(
     whole = tmp_path / "full.csv"
     full.write_csv(whole)
     assert path.read_bytes() == whole.read_bytes()
+
+
+def test_the_service_keeps_a_bounded_log_and_streams_every_step_under_out(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """`vfmav run`'s service over a real socket to the SITL: the rows held stop at the bound,
+    the CSV under --out has every step as the run goes, and the metrics say what they cover."""
+    import asyncio
+
+    from vfmav.demo import InProcessSitl, sitl_command
+    from vfmav.mavlink.link import endpoint
+    from vfmav.service import GuidanceService, Options
+
+    path = str(config("paper_line"))
+    keep = 400
+
+    async def run() -> GuidanceService:
+        sitl, conn = await InProcessSitl.start(sitl_command(path, [], True, 1.0, []))
+        svc = GuidanceService(
+            guidance.build(mission.load(path)),
+            endpoint(conn),
+            Options(autopilot="ardupilot", arm=True, set_mode=True, out=tmp_path, keep_rows=keep),
+        )
+        try:
+            await svc.run()
+        finally:
+            await sitl.stop()
+        return svc
+
+    with caplog.at_level("WARNING"):
+        svc = asyncio.run(run())
+        m = svc.metrics()
+    steps = svc.core.counters.steps
+    assert steps > 3 * keep  # the run outgrew the bound
+    assert len(svc.log.rows) == keep and svc.log.total == steps
+    assert svc.log.nbytes <= keep * len(COLUMNS) * 8
+    with (tmp_path / "paper_line_vf.csv").open() as fh:
+        rows = list(csv.reader(fh))[1:]
+    assert len(rows) == steps  # every step on disk
+    assert float(rows[-1][0]) == pytest.approx(svc.log.rows[-1][0], abs=1e-5)
+    assert any("metrics over the last" in r.getMessage() for r in caplog.records)
+    assert m["duration_s"] == pytest.approx(svc.log.kept_s(), abs=1e-9)

@@ -71,19 +71,25 @@ def _check(node: ast.AST, allow_t: bool) -> None:
         raise ExpressionError(f"{type(node).__name__} is not allowed in an expression")
 
 
-def _eval(node: ast.AST, t: float) -> float:
+def _walk(node: ast.AST, t: Any, funcs: dict[str, Callable[[Any], Any]], power: Any) -> Any:
+    """Evaluate a checked tree at ``t`` (a number, or an array with numpy's ``funcs``)."""
     if isinstance(node, ast.Constant):
         assert isinstance(node.value, int | float)  # checked by _check
         return float(node.value)
     if isinstance(node, ast.Name):
         return t if node.id == "t" else _CONSTS[node.id]
     if isinstance(node, ast.BinOp):
-        return _BINOPS[type(node.op)](_eval(node.left, t), _eval(node.right, t))
+        a, b = _walk(node.left, t, funcs, power), _walk(node.right, t, funcs, power)
+        return power(a, b) if isinstance(node.op, ast.Pow) else _BINOPS[type(node.op)](a, b)
     if isinstance(node, ast.UnaryOp):
-        v = _eval(node.operand, t)
+        v = _walk(node.operand, t, funcs, power)
         return -v if isinstance(node.op, ast.USub) else v
     assert isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
-    return float(_FUNCS[node.func.id](_eval(node.args[0], t)))
+    return funcs[node.func.id](_walk(node.args[0], t, funcs, power))
+
+
+def _eval(node: ast.AST, t: float) -> float:
+    return float(_walk(node, t, _FUNCS, _BINOPS[ast.Pow]))
 
 
 _UFUNCS: dict[str, Callable[[Any], Any]] = {
@@ -97,22 +103,8 @@ _UFUNCS: dict[str, Callable[[Any], Any]] = {
 
 
 def _eval_array(node: ast.AST, t: npt.NDArray[np.float64]) -> Any:
-    """The same walk as :func:`_eval`, over an array of ``t`` at once (numpy's functions)."""
-    if isinstance(node, ast.Constant):
-        assert isinstance(node.value, int | float)  # checked by _check
-        return float(node.value)
-    if isinstance(node, ast.Name):
-        return t if node.id == "t" else _CONSTS[node.id]
-    if isinstance(node, ast.BinOp):
-        a, b = _eval_array(node.left, t), _eval_array(node.right, t)
-        if isinstance(node.op, ast.Pow):
-            return np.power(np.asarray(a, dtype=float), b)
-        return _BINOPS[type(node.op)](a, b)
-    if isinstance(node, ast.UnaryOp):
-        v = _eval_array(node.operand, t)
-        return -v if isinstance(node.op, ast.USub) else v
-    assert isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
-    return _UFUNCS[node.func.id](_eval_array(node.args[0], t))
+    """The same walk over an array of ``t`` at once (numpy's functions)."""
+    return _walk(node, t, _UFUNCS, lambda a, b: np.power(np.asarray(a, dtype=float), b))
 
 
 @dataclass(frozen=True)
