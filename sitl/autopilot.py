@@ -527,8 +527,9 @@ class Autopilot:
     def advance(self) -> None:
         """Physics up to the next moment anything is due: one step, or (a vehicle whose model
         is exact over any step, an ArduPilot-style yaw-rate target, no obstacle to collide
-        with on the way) the same steps merged into one. Lockstep's fast path: the command
-        is held until the next pose frame is answered anyway."""
+        with on the way) the same steps merged into one. Lockstep's fast path (the server
+        takes it only over a link without faults, whose delayed frames are released step by
+        step): the command is held until the next pose frame is answered anyway."""
         n = 1
         merge = (
             self.vehicle.exact_over_any_step

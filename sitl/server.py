@@ -231,7 +231,7 @@ class SitlServer:
             if lockstepping and self.awaiting_reply:
                 await self._await_reply(loop, p.lockstep_timeout_s)
                 since_yield = 0
-            if lockstepping:
+            if lockstepping and self.faults is None:  # a faulty link releases frames per step
                 ap.advance()
             else:
                 ap.step()
