@@ -186,6 +186,25 @@ def test_after_a_failsafe_the_service_asks_to_engage_once_the_pose_is_healthy() 
     assert asked == [Command("engage")]  # once, after a second of them
 
 
+def test_recovery_waits_for_a_second_of_poses_after_the_gap_not_before_it() -> None:
+    rig = engaged(Rig())
+    rig.core.may_engage = True
+    for _ in range(150):  # 3 s of history
+        rig.pose()
+    rig.t_s += 0.6  # the stream stops for 0.6 s: stale
+    rig.wall += 0.6
+    rig.core.tick(rig.wall)
+    rig.drain()
+    rig.core.failsafe_answered()
+    rig.heartbeat(HOLD, armed=True)
+    asked_at = []
+    for i in range(80):
+        if any(isinstance(a, Command) for a in rig.pose()):
+            asked_at.append(i)
+    assert len(asked_at) == 1
+    assert asked_at[0] * PERIOD_S >= 1.0 - 1e-9  # a second after the stream came back
+
+
 def test_after_failsafe_abort_the_run_ends() -> None:
     rig = engaged(Rig(("service.after_failsafe=abort",)))
     rig.pose()

@@ -120,7 +120,8 @@ def test_slow_reader_gets_only_whole_frames_and_the_rest_are_dropped_whole(
         await _wait_drained(ep)
         far.finish()
         await ep.close()
-        check_far_side(sent, far, ep)
+        got = check_far_side(sent, far, ep)
+        assert got[-1] == len(sent) - 1  # the newest frame (a last stop setpoint) got through
         return ep
 
     ep = asyncio.run(main())
@@ -355,3 +356,43 @@ def test_a_link_too_slow_for_the_streams_is_said_at_start_and_the_rates_fit_it(
     for name in svc.streams:  # what the autopilot was asked for
         assert abs(intervals[name] - 1e6 / svc.pose_rate_hz) <= 1.0
     assert svc.core.counters.steps > 0  # and it flew on it
+
+
+def test_a_link_too_slow_for_any_pose_rate_the_vehicle_needs_is_refused(
+    pty: tuple[int, str],
+) -> None:
+    """At 9600 baud rover_obstacle's streams fit only at 2 Hz, below what ArduPilot wants
+    (5 Hz) and at its stale-pose limit: the service refuses to guide, in one line, before it
+    asks for anything."""
+    from vfmav.demo import InProcessSitl, sitl_command
+    from vfmav.guidance import build
+    from vfmav.mission import load
+    from vfmav.service import GuidanceService, Options, ServiceError
+
+    mission = "configs/rover_obstacle.yaml"
+    master, device = pty
+
+    async def run() -> tuple[str, dict[str, int], int]:
+        sitl, conn = await InProcessSitl.start(sitl_command(mission, [], False, 1.0, []))
+        before = dict(sitl.server.ap.interval_us)
+        stop = asyncio.Event()
+        bridge = asyncio.create_task(_bridge(master, conn, stop))
+        svc = GuidanceService(
+            build(load(mission)),
+            SerialEndpoint(parse(f"{device},9600")),
+            Options(autopilot="ardupilot", arm=True, set_mode=True),
+        )
+        try:
+            with pytest.raises(ServiceError) as info:
+                await svc.run()
+            changed = {k: v for k, v in sitl.server.ap.interval_us.items() if before.get(k) != v}
+            return str(info.value), changed, sitl.server.ap.counters["commands"]
+        finally:
+            stop.set()
+            await bridge
+            await sitl.stop()
+
+    text, changed, commands = asyncio.run(run())
+    assert text.startswith("LINK BUDGET: ") and "\n" not in text
+    assert "960 B/s" in text and "cannot be guided below 5 Hz" in text
+    assert changed == {} and commands == 0  # nothing asked of the autopilot

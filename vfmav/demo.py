@@ -108,11 +108,17 @@ class InProcessSitl:
         return cls(server, task), "tcp:" + tcp.split(":", 1)[1]
 
     async def stop(self) -> int:
+        """Stop it; 0 when it ended cleanly, 1 when it failed or had to be cancelled."""
         self.server.stopped.set()
-        with contextlib.suppress(asyncio.CancelledError):
-            await asyncio.wait_for(self.task, 10.0)
         self.returncode = 0
-        return 0
+        try:
+            await asyncio.wait_for(self.task, 10.0)
+        except (TimeoutError, asyncio.CancelledError):
+            self.returncode = 1
+        except Exception:
+            log.exception("the in-process SITL failed")
+            self.returncode = 1
+        return self.returncode
 
 
 async def run_demo(

@@ -336,9 +336,11 @@ class SerialEndpoint(Endpoint):
 
     A frame is sent whole or not at all. ``send()`` data is split at MAVLink frame boundaries
     (bytes that are not frames go as one unit); each frame is queued and written as fast as
-    the port takes it, a frame begun finished before the next. A frame that would take the
-    queue past :attr:`queue_limit_bytes` (about 0.25 s of the link, at least a few frames)
-    is dropped whole and counted in :attr:`frames_dropped`. :meth:`close` waits up to 1 s
+    the port takes it, a frame begun finished before the next. When a new frame would take
+    the queue past :attr:`queue_limit_bytes` (about 0.25 s of the link, at least a few
+    frames), the oldest frames still waiting are dropped whole to make room (the newest
+    setpoint, a stop among them, is the one that matters), and counted in
+    :attr:`frames_dropped`. :meth:`close` waits up to 1 s
     for the queue to drain; what is still queued then counts as dropped.
     """
 
@@ -408,11 +410,23 @@ class SerialEndpoint(Endpoint):
     def send(self, data: bytes, peer: Peer | None = None) -> None:
         if self._fd < 0:
             return
+        queue = self._queue
         for frame in _frames(bytes(data)):
+            # full: the oldest waiting frames go first (a setpoint is worth less the older it
+            # is, and a stop must not be the one lost); a frame being written stays
+            keep = 1 if self._head_done else 0
+            lost = 0
+            while self._queued + len(frame) > self.queue_limit_bytes and len(queue) > keep:
+                old = queue[keep]
+                del queue[keep]
+                self._queued -= len(old)
+                lost += 1
+            if lost:
+                self._dropped(lost, "queue full: the oldest")
             if self._queued + len(frame) > self.queue_limit_bytes:
                 self._dropped(1, "queue full")
                 continue
-            self._queue.append(frame)
+            queue.append(frame)
             self._queued += len(frame)
             if not self._writing:
                 self._write()

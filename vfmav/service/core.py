@@ -465,6 +465,7 @@ class ServiceCore:
         guided mode and come back (with failsafe NONE there is no mode change to wait for)."""
         self.latch = Latch.RELEASED if self.svc.failsafe_mode == "NONE" else Latch.LATCHED
         self.paused_since = self.tel.pose.t_s if self.tel.pose else None
+        self.pose_times.clear()  # healthy again means a second of poses from now on
         self.counters.stale_stops += 1
         self._say(
             logging.ERROR, f"{reason}: stop setpoint sent, asking for {self.svc.failsafe_mode}"

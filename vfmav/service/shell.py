@@ -41,6 +41,7 @@ from vfmav.mavlink.link import Endpoint, Peer
 from vfmav.mavlink.telemetry import Telemetry
 from vfmav.runlog import RunLog
 from vfmav.service.core import (
+    Action,
     Command,
     Finish,
     Phase,
@@ -350,28 +351,34 @@ class GuidanceService:
     def _carry_out(self, t_in: float | None = None) -> None:
         actions, self.core.actions = self.core.actions, []
         for a in actions:
-            if isinstance(a, Setpoint):
-                self._setpoint(a.speed_m_s, a.yaw_rate_rad_s)
-                if a.step is not None and a.state is not None:
-                    now = time.perf_counter()
-                    if t_in is not None:
-                        self.stats.latencies_us.append((now - t_in) * 1e6)
-                    if self.stats.first_step_wall is None:
-                        self.stats.first_step_wall = now
-                    self.stats.last_step_wall = now
-                    st = a.state
-                    clearance = (
-                        self.world.clearance(st.x_m, st.y_m) if self.world.obstacles else math.inf
-                    )
-                    self.log.append(a.t_s, st, a.step, clearance)
-            elif isinstance(a, Timesync):
-                self._send(self.codec.mav.timesync_encode(0, a.t_ns))
-            elif isinstance(a, Say):
-                log.log(a.level, "%s", a.text)
-            elif isinstance(a, Command):
-                self._command(a)
-            elif isinstance(a, Finish):
-                self.done.set()
+            try:
+                self._carry_out_one(a, t_in)
+            except Exception:  # a full disk must not swallow the fail-safe request after it
+                log.exception("carrying out %s failed", type(a).__name__)
+
+    def _carry_out_one(self, a: Action, t_in: float | None) -> None:
+        if isinstance(a, Setpoint):
+            self._setpoint(a.speed_m_s, a.yaw_rate_rad_s)
+            if a.step is not None and a.state is not None:
+                now = time.perf_counter()
+                if t_in is not None:
+                    self.stats.latencies_us.append((now - t_in) * 1e6)
+                if self.stats.first_step_wall is None:
+                    self.stats.first_step_wall = now
+                self.stats.last_step_wall = now
+                st = a.state
+                clearance = (
+                    self.world.clearance(st.x_m, st.y_m) if self.world.obstacles else math.inf
+                )
+                self.log.append(a.t_s, st, a.step, clearance)
+        elif isinstance(a, Timesync):
+            self._send(self.codec.mav.timesync_encode(0, a.t_ns))
+        elif isinstance(a, Say):
+            log.log(a.level, "%s", a.text)
+        elif isinstance(a, Command):
+            self._command(a)
+        elif isinstance(a, Finish):
+            self.done.set()
 
     def _command(self, a: Command) -> None:
         if a.kind == "cancel":
@@ -379,12 +386,19 @@ class GuidanceService:
                 self._failsafe_task.cancel()
                 self._failsafe_task = None
         elif a.kind == "failsafe":
+            self._cancel_resume()  # the fail-safe's mode request must not wait behind it
             self._failsafe_task = asyncio.create_task(self._failsafe_then())
         elif a.kind == "rates":
             if self._rates_task is None or self._rates_task.done():
                 self._rates_task = asyncio.create_task(self._ask_rates_again())
         elif a.kind == "engage":
+            self._cancel_resume()  # one resume at a time
             self._recover_task = asyncio.create_task(self._resume(a.reconfigure))
+
+    def _cancel_resume(self) -> None:
+        if self._recover_task is not None and not self._recover_task.done():
+            self._recover_task.cancel()
+        self._recover_task = None
 
     def _arm_timer(self) -> None:
         """One timer for the core's deadline: re-armed only when the deadline comes earlier
@@ -395,7 +409,8 @@ class GuidanceService:
         if self._timer is not None:
             self._timer.cancel()
         self._timer_at = at
-        self._timer = asyncio.get_running_loop().call_at(at, self._on_timer)
+        delay = max(0.0, at - self._wall_clock())
+        self._timer = asyncio.get_running_loop().call_later(delay, self._on_timer)
 
     def _on_timer(self) -> None:
         self._timer, self._timer_at = None, math.inf
@@ -542,6 +557,15 @@ class GuidanceService:
         down = dict.fromkeys(self.streams, rate)
         up = {"SET_POSITION_TARGET_LOCAL_NED": rate, **UPLINK_HOUSEKEEPING_HZ}
         plan = budget.plan(down, up, capacity, signed=signed, link=self.endpoint.description)
+        assert self.profile is not None
+        least = max(self.profile.min_rate_hz, 2.0 / self.core.stale_s)
+        if not plan.fits or (plan.pose_rate_hz or 0.0) < least:
+            raise ServiceError(
+                f"LINK BUDGET: {plan.describe()}; this vehicle cannot be guided below "
+                f"{least:g} Hz (the autopilot wants setpoints at {self.profile.min_rate_hz:g} "
+                f"Hz, a pose is stale after {self.core.stale_s:g} s): use a faster link, or "
+                "ask for fewer streams (no avoidance)"
+            )
         if plan.lowered:
             self.pose_rate_hz = plan.pose_rate_hz or rate
             self.core.pose_rate_hz = self.pose_rate_hz
