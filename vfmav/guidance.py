@@ -10,12 +10,12 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from vfmav import law
 from vfmav.baselines import NLGLParams, PurePursuitParams, nlgl, pure_pursuit
 from vfmav.geo import Home, to_ned
-from vfmav.mission import Mission
+from vfmav.mission import GuidanceSpec, Mission
 from vfmav.model import Estimate, InnerLoop, Lags, Unicycle, UnicycleState
 from vfmav.obstacle import AvoidanceParams
 from vfmav.reference import (
@@ -40,13 +40,25 @@ class GuidanceParams:
     """What a guidance step reads besides the law's gains (from the mission's ``guidance``
     block, typed once at build time: the step never reads the mission)."""
 
-    law: str = "vf"
-    form: str = "autopilot"
-    course_min_speed_m_s: float = 1.0
-    course_filter_s: float = 0.0
-    yaw_lead_s: float = 0.15
-    nlgl: NLGLParams = NLGLParams()
-    pure_pursuit: PurePursuitParams = PurePursuitParams()
+    law: str
+    form: str
+    course_min_speed_m_s: float
+    course_filter_s: float
+    yaw_lead_s: float
+    nlgl: NLGLParams
+    pure_pursuit: PurePursuitParams
+
+    @classmethod
+    def of(cls, g: GuidanceSpec) -> GuidanceParams:
+        return cls(
+            law=g.law,
+            form=g.form,
+            course_min_speed_m_s=g.course_min_speed_m_s,
+            course_filter_s=g.course_filter_s,
+            yaw_lead_s=g.yaw_lead_s,
+            nlgl=NLGLParams(g.nlgl.l1_m),
+            pure_pursuit=PurePursuitParams(g.pure_pursuit.lookahead_m),
+        )
 
 
 @dataclass(frozen=True)
@@ -64,7 +76,7 @@ class Scenario:
     avoidance: AvoidanceParams | None
     dt_s: float
     estimate: Estimate = Estimate()
-    params: GuidanceParams = GuidanceParams()
+    params: GuidanceParams = field(default_factory=lambda: GuidanceParams.of(GuidanceSpec()))
 
     @property
     def duration_s(self) -> float:
@@ -176,15 +188,7 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         avoidance=AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m) if a.enabled else None,
         dt_s=1.0 / m.sim.rate_hz,
         estimate=build_estimate(m),
-        params=GuidanceParams(
-            law=g.law,
-            form=g.form,
-            course_min_speed_m_s=g.course_min_speed_m_s,
-            course_filter_s=g.course_filter_s,
-            yaw_lead_s=g.yaw_lead_s,
-            nlgl=NLGLParams(g.nlgl.l1_m),
-            pure_pursuit=PurePursuitParams(g.pure_pursuit.lookahead_m),
-        ),
+        params=GuidanceParams.of(g),
     )
 
 

@@ -12,9 +12,6 @@ from dataclasses import dataclass
 
 from vfmav.mavlink import codec as mc
 
-HEADER_BYTES = 10
-CRC_BYTES = 2
-SIGNATURE_BYTES = 13
 USABLE_SHARE = 0.8
 HOUSEKEEPING_HZ = 1.0
 """Messages at this rate or slower (heartbeat, timesync) keep their rate."""
@@ -30,7 +27,7 @@ def frame_bytes(name: str, signed: bool = False) -> int:
     if cls is None:
         raise KeyError(f"no MAVLink message {name!r}")
     payload = int(cls.unpacker.size)
-    return HEADER_BYTES + payload + CRC_BYTES + (SIGNATURE_BYTES if signed else 0)
+    return mc.frame_len(payload, signed)
 
 
 def bytes_per_s(rates_hz: Mapping[str, float], signed: bool = False) -> float:

@@ -62,6 +62,29 @@ TYPE_MASK_ACCEL_IGNORE = 0b111000000
 TYPE_MASK_YAW_IGNORE = 1024
 TYPE_MASK_YAW_RATE_IGNORE = 2048
 UINT16_MAX = 65535
+CRC_LEN = 2
+MAX_FRAME_LEN = mavlink2.HEADER_LEN_V2 + 255 + CRC_LEN + mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+"""The longest MAVLink 2 frame (280 bytes)."""
+
+
+def frame_len(payload_len: int, signed: bool = False, version: int = 2) -> int:
+    """The wire size of a frame around a payload of ``payload_len`` bytes."""
+    if version == 1:
+        return int(mavlink2.HEADER_LEN_V1) + payload_len + CRC_LEN
+    sig = int(mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN) if signed else 0
+    return int(mavlink2.HEADER_LEN_V2) + payload_len + CRC_LEN + sig
+
+
+def frame_len_at(data: bytes, i: int) -> int | None:
+    """The size of the frame that starts at ``data[i]`` (from its header; nothing checked
+    beyond it), or None when no frame header starts there."""
+    if data[i] == mavlink2.PROTOCOL_MARKER_V2 and i + 3 <= len(data):
+        return frame_len(data[i + 1], bool(data[i + 2] & mavlink2.MAVLINK_IFLAG_SIGNED))
+    if data[i] == mavlink2.PROTOCOL_MARKER_V1 and i + 2 <= len(data):
+        return frame_len(data[i + 1], version=1)
+    return None
+
+
 REJECTED = {
     "unsigned": "an unsigned",
     "bad_signature": "a wrongly signed",

@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from vfmav.mavlink import codec as mc
+
 log = logging.getLogger(__name__)
 
 Peer = tuple[str, Any]
@@ -31,13 +33,8 @@ RECONNECT_MAX_S = 2.0
 SERIAL_QUEUE_S = 0.25
 """A serial port queues at most this long of the link's capacity (see SERIAL_QUEUE_MIN_FRAMES)."""
 SERIAL_QUEUE_MIN_FRAMES = 4
-MAX_FRAME = 280
-"""The longest MAVLink 2 frame: 10 header + 255 payload + 2 CRC + 13 signature bytes."""
 DROP_WARN_S = 5.0
 CLOSE_DRAIN_S = 1.0
-_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
-_OVERHEAD_V2, _OVERHEAD_V1 = 12, 8  # header and CRC bytes around the payload
-_SIGNATURE_LEN = 13
 
 
 class LinkError(ValueError):
@@ -316,13 +313,8 @@ def _frames(data: bytes) -> list[bytes]:
     out = []
     i, end = 0, len(data)
     while i < end:
-        if data[i] == _MAGIC_V2 and i + 3 <= end:
-            size = _OVERHEAD_V2 + data[i + 1] + (_SIGNATURE_LEN if data[i + 2] & 1 else 0)
-        elif data[i] == _MAGIC_V1 and i + 2 <= end:
-            size = _OVERHEAD_V1 + data[i + 1]
-        else:
-            break
-        if i + size > end:
+        size = mc.frame_len_at(data, i)
+        if size is None or i + size > end:
             break
         out.append(data[i : i + size])
         i += size
@@ -354,7 +346,8 @@ class SerialEndpoint(Endpoint):
         """Frames not sent: the queue was full, the port failed, or it closed first."""
         self.bytes_sent = 0
         self.queue_limit_bytes = max(
-            int(self.capacity_bytes_per_s * SERIAL_QUEUE_S), SERIAL_QUEUE_MIN_FRAMES * MAX_FRAME
+            int(self.capacity_bytes_per_s * SERIAL_QUEUE_S),
+            SERIAL_QUEUE_MIN_FRAMES * mc.MAX_FRAME_LEN,
         )
         self._queue: collections.deque[bytes] = collections.deque()
         self._queued = 0  # bytes queued and not yet written
