@@ -361,6 +361,94 @@ def fly_vfmav(v: Vehicle, name: str, method: str, b: Booted, out: Path, speedup:
     return row
 
 
+def set_param(m: Any, name: str, value: float, timeout_s: float = 10.0) -> bool:
+    """PARAM_SET until the autopilot reports the value."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        m.mav.param_set_send(m.target_system, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+        msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+        if (
+            msg is not None
+            and str(msg.param_id).rstrip("\x00") == name
+            and abs(float(msg.param_value) - value) < 1e-3
+        ):
+            return True
+    return False
+
+
+def raise_speed_cap(v: Vehicle, name: str, m: Any) -> str:
+    """A trajectory must be caught up with: ArduPilot's WP_SPEED (its GUIDED speed cap) is
+    set to the mission's speed limit (rover_curve: 7 m/s against the default 5). Paths keep
+    the vehicle's own cap (the skid rover's 3 m/s is part of what is measured)."""
+    sc = scenario_of(name)
+    cap = sc.vehicle.limits.speed_max_m_s
+    if v.autopilot != "ardupilot" or sc.trajectory is None or not math.isfinite(cap):
+        return ""
+    if not set_param(m, "WP_SPEED", cap):
+        raise RuntimeError(f"WP_SPEED {cap:g} was not accepted")
+    return f"WP_SPEED {cap:g}"
+
+
+PILOT_CONN = "tcp:127.0.0.1:5762"
+"""ArduPilot's SERIAL1: the pilot's link while vfmav identify holds SERIAL0."""
+
+
+def fly_identify(v: Vehicle, b: Booted, m: Any, out: Path, speedup: float) -> Row:
+    """``vfmav identify --json`` as a user runs it: identify waits for the pilot, and the
+    harness, as the pilot, selects the guided mode and arms (identify does neither)."""
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        sys.executable, "-m", "vfmav.cli", "identify", "--connect", b.vfmav_conn,
+        "--autopilot", v.autopilot, "--wait", "120", "--json",
+    ]  # fmt: skip
+    t0 = time.monotonic()
+    if v.autopilot == "ardupilot":
+        m.close()  # SERIAL0 is identify's; the pilot takes SERIAL1
+        pilot = link(PILOT_CONN)
+        mode = (1.0, 15.0, 0.0)
+    else:
+        pilot, mode = m, (1.0, 6.0, 0.0)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+    )
+    try:
+        time.sleep(3.0)
+        armed = in_mode = False
+        said = ""
+        while not (armed and in_mode) and proc.poll() is None and time.monotonic() - t0 < 120:
+            pilot.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            in_mode = in_mode or enter_mode(pilot, mode, tries=1)
+            if in_mode and not armed:
+                result = command(pilot, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+                armed = result == 0
+                if not armed:
+                    text = last_statustext(pilot)
+                    if text != said:
+                        say(f"    the pilot's arm: result {result} ({text})")
+                        said = text
+        stdout, stderr = proc.communicate(timeout=600 / speedup + 300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if pilot is not m:
+            pilot.close()
+    (out / "identify.log").write_text(stderr)
+    row = Row(v.key, "identify", "identify", exit_status=str(proc.returncode))
+    row.wall_s = time.monotonic() - t0
+    if proc.returncode == 0 and stdout.strip():
+        (out / "identified.json").write_text(stdout)
+        got = json.loads(stdout.strip().splitlines()[-1])
+        row.note = ", ".join(
+            f"{k} {got[k]:.3g}" if isinstance(got[k], float) else f"{k} {got[k]}"
+            for k in ("steering", "speed_max_m_s", "turn_radius_min_m",
+                      "lateral_accel_max_m_s2", "telemetry_rate_hz")
+            if got.get(k) is not None
+        )  # fmt: skip
+    else:
+        row.note = (stderr.strip().splitlines() or ["no output"])[-1][:120]
+    return row
+
+
 def _mission_items(
     m: Any, autopilot: str, points: list[tuple[float, float]], speed: float
 ) -> list[Any]:
@@ -630,7 +718,7 @@ def plan(v: Vehicle) -> list[tuple[str, str]]:
     """(mission, method) of one vehicle: VF and NLGL on each mission, AUTO on the paths;
     on PX4 also VF in ArduPilot's yaw-rate form, which PX4's rover ignores (the monitor's
     case)."""
-    out = []
+    out = [("identify", "identify")]
     for name in v.missions:
         out += [(name, "vf"), (name, "nlgl")]
         if scenario_of(name).trajectory is None:
@@ -645,7 +733,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "out" / "real")
     p.add_argument("--speedup", type=float, default=5.0, help="the SITLs' speed-up")
     p.add_argument("--only", action="append", default=[], help="vehicle keys to fly")
-    p.add_argument("--methods", default="vf,nlgl,auto5,auto20,vf-yaw-rate", help="comma-separated")
+    p.add_argument(
+        "--methods", default="identify,vf,nlgl,auto5,auto20,vf-yaw-rate", help="comma-separated"
+    )
     args = p.parse_args(argv)
     roots = {"ardupilot": os.environ.get("ARDUPILOT_ROOT"), "px4": os.environ.get("PX4_ROOT")}
     for kind, var in (("ardupilot", "ARDUPILOT_ROOT"), ("px4", "PX4_ROOT")):
@@ -675,11 +765,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             try:
                 with booted(v, root, args.speedup) as (b, m):
-                    if meth.startswith("auto"):
+                    if meth == "identify":
+                        row = fly_identify(v, b, m, run_dir, args.speedup)
+                    elif meth.startswith("auto"):
                         row = fly_auto(v, name, float(meth[4:]), m, run_dir, args.speedup)
                     else:
+                        cap = raise_speed_cap(v, name, m)
                         m.close()  # the TCP port is the user's now
                         row = fly_vfmav(v, name, meth, b, run_dir, args.speedup)
+                        row.note = "; ".join(x for x in (cap, row.note) if x)
             except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
                 label = f"AUTO, {meth[4:]} m waypoints" if meth.startswith("auto") else meth.upper()
                 row = Row(v.key, name, label, note=str(exc)[:120])

@@ -23,6 +23,7 @@ from sitl.personality import (
     PERSONALITIES,
     PX4_OFFBOARD_STREAM_S,
     PX4_STREAM_GAP_S,
+    PX4_WHEEL_BASE_M,
     Param,
     Target,
 )
@@ -103,6 +104,9 @@ class VehicleConfig:
     system_id: int = 1
     autopilot: str = "ardupilot"
     """The personality: ``ardupilot`` or ``px4`` (:mod:`sitl.personality`)."""
+    loop_rate_hz: float = 0.0
+    """ArduPilot's SCHED_LOOP_RATE: a message interval under 1.25 loop periods is denied, as
+    ArduPilot's cap_message_interval does (50 Hz at a 50 Hz loop); 0 = any rate."""
 
 
 Outgoing = tuple[Any, Peer | None]
@@ -320,7 +324,7 @@ class Autopilot:
             self.statustext(mav.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50])
             return
         value = float(msg.param_value)
-        if spec.fixed is not None:
+        if spec.fixed is not None or spec.read_only:
             self.statustext(mav.MAV_SEVERITY_WARNING, f"{name} is read-only here"[:50])
         elif not math.isfinite(value) or value < 0.0:
             self.statustext(mav.MAV_SEVERITY_WARNING, f"{name}: bad value {value}"[:50])
@@ -429,6 +433,13 @@ class Autopilot:
         name = self._name(msg_id)
         if name is None:
             return False
+        loop = self.cfg.loop_rate_hz
+        if self.persona.kind == "ardupilot" and loop > 0 and 0 < interval_us * 0.8 < 1e6 / loop:
+            self.statustext(
+                mav.MAV_SEVERITY_INFO,
+                f"Requested rate for message ID {msg_id} too fast. Increase SCHED_LOOP_RATE",
+            )
+            return False
         if interval_us < 0:
             self.interval_us[name] = -1
         elif interval_us == 0:
@@ -455,7 +466,16 @@ class Autopilot:
 
     def _field(self, key: str) -> float:
         lim, lags, n = self.vehicle.limits, self.vehicle.lags, self.noise
+        car = lim.steering == "ackermann"
+        if key.startswith("servo"):  # Rover's output functions for the steering
+            return {("servo1", False): 73.0, ("servo3", False): 74.0}.get(
+                (key, car), 26.0 if key == "servo1" else 70.0
+            )
+        if key == "steer_angle":
+            return math.atan2(PX4_WHEEL_BASE_M, lim.turn_radius_min_m) if car else math.pi / 2
         return {
+            "lateral_accel": lim.lateral_accel_max_m_s2,
+            "turn_radius": lim.turn_radius_min_m if car else 0.0,
             "speed_max": lim.speed_max_m_s,
             "accel_max": lim.accel_max_m_s2,
             "yaw_rate_max": lim.yaw_rate_max_rad_s,
@@ -486,6 +506,8 @@ class Autopilot:
             lim = replace(lim, accel_max_m_s2=value if value > 0 else math.inf)
         elif key == "yaw_rate_max":
             lim = replace(lim, yaw_rate_max_rad_s=value if value > 0 else math.inf)
+        elif key == "lateral_accel":
+            lim = replace(lim, lateral_accel_max_m_s2=value if value > 0 else math.inf)
         elif key == "speed_tau":
             lags = replace(lags, speed_tau_s=value)
         elif key == "yaw_rate_tau":
@@ -799,4 +821,5 @@ def config_from(
         seed=s.seed,
         system_id=system_id,
         autopilot=autopilot,
+        loop_rate_hz=s.loop_rate_hz,
     )

@@ -34,6 +34,9 @@ PX4_STREAM_GAP_S = 0.5
 """Setpoints further apart than this (slower than 2 Hz) do not make a stream."""
 PX4_YAW_P = 5.0
 """RO_YAW_P of PX4's rover airframes."""
+PX4_WHEEL_BASE_M = 0.321
+"""RA_WHEEL_BASE of PX4's SIH Ackermann rover."""
+STANDARD_GRAVITY = 9.80665
 
 
 def _px4(main: int, sub: int = 0) -> int:
@@ -59,6 +62,8 @@ class Param:
     key: str = ""
     scale: float = 1.0
     fixed: float | None = None
+    read_only: bool = False
+    """Derived from the vehicle (its steering): served, never set."""
 
 
 COMMON_PARAMS: dict[str, Param] = {
@@ -116,16 +121,19 @@ class ArduPilotRover(Personality):
         "ATC_STR_ACC_MAX": Param(
             "yaw-rate slew limit (deg/s^2); 0: none", "yaw_accel_max", math.degrees(1.0)
         ),
-        "ATC_TURN_MAX_G": Param("lateral acceleration limit (g); 0: none (a unicycle)", fixed=0.0),
-        "TURN_RADIUS": Param("least turn radius (m); 0: pivots (a unicycle)", fixed=0.0),
+        "ATC_TURN_MAX_G": Param(
+            "lateral acceleration limit (g); 0: none", "lateral_accel", 1.0 / STANDARD_GRAVITY
+        ),
+        "TURN_RADIUS": Param("least turn radius (m); 0: pivots", "turn_radius", read_only=True),
         "GUID_TIMEOUT": Param("stop after this long without a setpoint (s)", "guided_timeout"),
         **COMMON_PARAMS,
-        # output functions as on a skid-steered Rover (ThrottleLeft 73, ThrottleRight 74):
-        # the unicycle pivots as one does
+        # output functions as Rover's: ThrottleLeft 73 / ThrottleRight 74 on a skid-steered
+        # one (and the unicycle, which pivots as one does), GroundSteering 26 / Throttle 70
+        # on a car
         **{
-            f"SERVO{i}_FUNCTION": Param(
-                "output function (read-only)", fixed={1: 73.0, 3: 74.0}.get(i, 0.0)
-            )
+            f"SERVO{i}_FUNCTION": Param("output function (read-only)", f"servo{i}", read_only=True)
+            if i in (1, 3)
+            else Param("output function (read-only)", fixed=0.0)
             for i in range(1, 9)
         },
     }
@@ -170,9 +178,9 @@ class PX4Rover(Personality):
             "yaw-rate slew limit (deg/s^2); 0: none", "yaw_accel_max", math.degrees(1.0)
         ),
         "RO_YAW_P": Param("heading loop gain (1/s)", fixed=PX4_YAW_P),
-        "RA_WHEEL_BASE": Param("wheel base (m)", fixed=0.321),
+        "RA_WHEEL_BASE": Param("wheel base (m)", fixed=PX4_WHEEL_BASE_M),
         "RA_MAX_STR_ANG": Param(
-            "largest steering angle (rad); 90 degrees: pivots (a unicycle)", fixed=math.pi / 2
+            "largest steering angle (rad); 90 degrees: pivots", "steer_angle", read_only=True
         ),
         "COM_OF_LOSS_T": Param("offboard loss timeout (s)", "guided_timeout"),
         **COMMON_PARAMS,

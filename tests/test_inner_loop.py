@@ -184,7 +184,13 @@ def caught_up(band: float) -> dict[str, float]:
     vehicle holds 5.8 (a lower WP_SPEED than the mission knows): what the speed state does."""
     m = mission.load(
         config_path("rover_curve"),
-        ["vehicle.limits.speed_max_m_s=8", f"guidance.speed_band_m_s={band}"],
+        # the speed channel's case: a vehicle that turns where it stands (the car's creep
+        # out of its start is tests/test_steering.py's)
+        [
+            "vehicle.limits.speed_max_m_s=8",
+            f"guidance.speed_band_m_s={band}",
+            "vehicle.steering=unicycle",
+        ],
     )
     sc = guidance.build(m)
     g = guidance.Guidance(sc)

@@ -105,19 +105,45 @@ def preset_values() -> dict[str, float]:
     return values
 
 
-def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Path) -> None:
-    world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover}\nsitl: {seed: 5}\n")
+def identified(tmp_path: Path, world_yaml: str) -> tuple[dict[str, Any], str]:
+    world = world_file(tmp_path, world_yaml)
     with sitl("--world", str(world), "--lockstep") as s:
         pilot = connect(s.tcp(), source_system=250)
         assert set_mode(pilot, GUIDED) == 0 and arm(pilot) == 0
         r = identify(s.tcp(), "--json")
         pilot.close()
     assert r.returncode == 0, r.stderr[-3000:]
-    got = json.loads(r.stdout)
+    return json.loads(r.stdout), r.stderr
+
+
+def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Path) -> None:
+    got, _ = identified(tmp_path, "vehicle: {preset: ardupilot-rover}\nsitl: {seed: 5}\n")
     want = preset_values()
     assert set(want) <= set(got)
     for name, value in want.items():
         assert got[name] == pytest.approx(value, rel=0.2), name
+    # THEN its steering too: a car (no turn at standstill), its least radius, its lateral
+    # limit, the autopilot's speed cap
+    assert got["steering"] == "ackermann"
+    assert got["turn_radius_min_m"] == pytest.approx(0.907, rel=0.1)
+    assert got["lateral_accel_max_m_s2"] == pytest.approx(5.51, rel=0.1)
+    assert got["speed_max_m_s"] == pytest.approx(5.0, rel=0.05)
+    assert got["telemetry_rate_hz"] == 50.0
+
+
+def test_identify_tells_a_skid_steer_from_a_car_and_measures_its_pivot(tmp_path: Path) -> None:
+    # GIVEN the skid-steered preset behind ArduPilot's scheduler rule (50 Hz streams denied)
+    got, stderr = identified(
+        tmp_path, "vehicle: {preset: ardupilot-rover-skid}\nsitl: {seed: 2, loop_rate_hz: 50}\n"
+    )
+    assert got["steering"] == "skid" and got["turn_radius_min_m"] == 0.0
+    assert got["pivot_yaw_rate_max_rad_s"] == pytest.approx(2.10, rel=0.1)
+    assert got["yaw_rate_max_rad_s"] == pytest.approx(2.10, rel=0.1)
+    assert got["lateral_accel_max_m_s2"] == pytest.approx(4.60, rel=0.1)
+    assert got["speed_max_m_s"] == pytest.approx(3.0, rel=0.05)
+    # at the highest rate the autopilot accepts, said
+    assert got["telemetry_rate_hz"] == 40.0
+    assert "TELEMETRY RATE: the autopilot refused 50 Hz" in stderr
 
 
 def test_identify_prints_a_vehicle_block_a_mission_accepts(tmp_path: Path) -> None:

@@ -109,7 +109,31 @@ def create_parser() -> argparse.ArgumentParser:
     i.add_argument(
         "--yaw-rate", type=float, default=0.2, metavar="RAD_S", help="yaw-rate step (+ and -)"
     )
-    i.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="telemetry rate")
+    i.add_argument(
+        "--turn-rate",
+        type=float,
+        default=2.5,
+        metavar="RAD_S",
+        help="the yaw rate asked in the tight and fast turns and at standstill (more than the "
+        "vehicle can do: what comes back is its bound)",
+    )
+    i.add_argument(
+        "--turn-speed", type=float, default=1.0, metavar="M_S", help="the tight turn's speed"
+    )
+    i.add_argument(
+        "--speed-top",
+        type=float,
+        default=8.0,
+        metavar="M_S",
+        help="asked on the last straight: the speed the autopilot lets the vehicle reach",
+    )
+    i.add_argument(
+        "--rate",
+        type=float,
+        default=50.0,
+        metavar="HZ",
+        help="telemetry rate asked (the highest the autopilot accepts below it is used)",
+    )
     i.add_argument(
         "--wait",
         type=float,
@@ -419,6 +443,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
         ("--speed-low", args.speed_low, 20.0),
         ("--speed-high", args.speed_high, 20.0),
         ("--yaw-rate", args.yaw_rate, 2.0),
+        ("--turn-rate", args.turn_rate, 10.0),
+        ("--turn-speed", args.turn_speed, 20.0),
+        ("--speed-top", args.speed_top, 50.0),
         ("--rate", args.rate, 200.0),
     ):
         if not 0.0 < value <= hi:
@@ -430,7 +457,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.rate < 10.0:
         raise UserError(f"--rate {args.rate:g}: at least 10 Hz is needed to see a dead time")
     ep = _endpoint(args.connect)
-    plan = Plan(args.speed_low, args.speed_high, args.yaw_rate)
+    plan = Plan(
+        args.speed_low,
+        args.speed_high,
+        args.yaw_rate,
+        args.turn_speed,
+        args.turn_rate,
+        args.speed_top,
+    )
     svc = IdentifyService(
         plan,
         ep,
@@ -443,20 +477,22 @@ def cmd_identify(args: argparse.Namespace) -> int:
         args.wait,
     )
     log.info(
-        "identify: %.0f s of steps (speed %g -> %g m/s, yaw rate +-%g rad/s) once the vehicle "
-        "is armed in GUIDED; with the default steps it needs about 90 m of clear ground ahead "
-        "and 25 m to the right",
+        "identify: %.0f s of steps (speed %g -> %g -> %g m/s, yaw rate +-%g rad/s, turns "
+        "and a pivot asking %g rad/s) once the vehicle is armed in GUIDED; with the default "
+        "steps it needs about 140 m of clear ground ahead and 30 m to the right",
         plan.duration_s,
         args.speed_low,
         args.speed_high,
+        args.speed_top,
         args.yaw_rate,
+        args.turn_rate,
     )
     _serve(svc, args.connect)
     if svc.exit_reason != "mission complete":
         print(f"vfmav: {svc.exit_reason or 'stopped'}: no result", file=sys.stderr)
         return EXIT_ABORTED
     try:
-        result = fit(svc.record, plan)
+        result = fit(svc.record, plan, svc.pose_rate_hz)
     except ValueError as exc:
         raise Failure(f"identify: {exc}") from None
     if args.json:

@@ -45,6 +45,8 @@ class GuidanceParams:
     course_min_speed_m_s: float
     course_filter_s: float
     yaw_lead_s: float
+    speed_follow: bool
+    speed_band_m_s: float
     nlgl: NLGLParams
     pure_pursuit: PurePursuitParams
 
@@ -56,6 +58,8 @@ class GuidanceParams:
             course_min_speed_m_s=g.course_min_speed_m_s,
             course_filter_s=g.course_filter_s,
             yaw_lead_s=g.yaw_lead_s,
+            speed_follow=g.speed_follow and g.form == "autopilot",
+            speed_band_m_s=g.speed_band_m_s,
             nlgl=NLGLParams(g.nlgl.l1_m),
             pure_pursuit=PurePursuitParams(g.pure_pursuit.lookahead_m),
         )
@@ -115,7 +119,14 @@ def build_vehicle(m: Mission) -> Unicycle:
     lim, il = m.vehicle.limits, m.vehicle.inner_loop
     return Unicycle(
         law.Limits(
-            lim.speed_min_m_s, lim.speed_max_m_s, lim.yaw_rate_max_rad_s, lim.accel_max_m_s2
+            lim.speed_min_m_s,
+            lim.speed_max_m_s,
+            lim.yaw_rate_max_rad_s,
+            lim.accel_max_m_s2,
+            m.vehicle.steering,
+            lim.turn_radius_min_m,
+            lim.lateral_accel_max_m_s2,
+            lim.pivot_yaw_rate_max_rad_s,
         ),
         Lags(m.vehicle.lags.speed_tau_s, m.vehicle.lags.yaw_rate_tau_s),
         InnerLoop(
@@ -184,6 +195,7 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
             speed_lead_s=g.speed_lead_s,
             speed_band_m_s=g.speed_band_m_s,
             turn_time_s=g.turn_time_s,
+            creep_speed_m_s=g.creep_speed_m_s,
         ),
         avoidance=AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m) if a.enabled else None,
         dt_s=1.0 / m.sim.rate_hz,
@@ -228,6 +240,7 @@ class Guidance:
         self.limits = scenario.vehicle.limits
         self.previous_speed_m_s: float | None = None  # for the acceleration limit
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
+        self.creep_side = 0.0  # the side the last creep turned to (law.creep)
         self.sent: collections.deque[tuple[float, float]] = collections.deque()
         """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
         self.slip_rad: float | None = None
@@ -237,6 +250,7 @@ class Guidance:
         """Forget the last command (after a pause, the limits start from the measured speed)."""
         self.previous_speed_m_s = None
         self.speed_state_m_s = None
+        self.creep_side = 0.0
         self.sent.clear()
 
     def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
@@ -284,6 +298,16 @@ class Guidance:
             self.slip_rad += a * math.remainder(diff - self.slip_rad, 2.0 * math.pi)
         return law.VehicleState(state.x_m, state.y_m, state.heading_rad + self.slip_rad, gs)
 
+    def held(self, ref: law.ReferencePoint, state: law.VehicleState) -> law.ReferencePoint:
+        """``guidance.speed_follow``: the path's reference at the speed the vehicle can hold,
+        at most its speed limit and the measured speed plus the speed band, with the
+        curvature feed-forward (yaw rate) for that speed and no speed change while held."""
+        cap = min(self.limits.speed_max_m_s, max(state.speed_m_s, 0.0) + self.p.speed_band_m_s)
+        if ref.speed_m_s <= cap:
+            return ref
+        curvature = ref.yaw_rate_rad_s / ref.speed_m_s
+        return law.ReferencePoint(ref.x_m, ref.y_m, ref.heading_rad, cap, curvature * cap, 0.0)
+
     def step(
         self,
         t_s: float,
@@ -299,6 +323,9 @@ class Guidance:
         traj = sc.trajectory
         match = self.cursor.closest(state.x_m, state.y_m)
         ref = traj.sample(t_s) if traj is not None else match.reference()
+        follow = traj is None and g.speed_follow
+        if follow:
+            ref = self.held(ref, state)
         law_state, law_ref = state, ref
         if self.law == "vf" and g.form == "autopilot" and self.sent and g.yaw_lead_s > 0.0:
             # the yaw-rate loop acts a dead time and a lag late: steer the vehicle from where
@@ -310,6 +337,8 @@ class Guidance:
                 law_ref = traj.sample(t_s + lead)
             else:
                 law_ref = self.lead_cursor.closest(law_state.x_m, law_state.y_m).reference()
+                if follow:
+                    law_ref = self.held(law_ref, state)
         prev = self.previous_speed_m_s
         if self.law == "vf":
             cmd = law.guide(
@@ -322,8 +351,10 @@ class Guidance:
                 sc.avoidance,
                 prev,
                 self.speed_state_m_s,
+                self.creep_side,
             )
             self.speed_state_m_s = cmd.speed_state_m_s
+            self.creep_side = cmd.creep_side
         elif self.law == "nlgl":
             cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits, prev)
         else:

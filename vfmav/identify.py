@@ -5,10 +5,16 @@ vehicle is given a fixed plan of small steps, one setpoint per pose as the servi
 
 * at rest, then speed 0 -> ``speed_low`` -> ``speed_high`` (straight): the speed loop;
 * at ``speed_high``, yaw rate 0 -> +``yaw_rate`` -> -``yaw_rate`` -> 0: the yaw-rate loop;
-* a stop.
+* ``speed_top`` (more than most autopilots allow): the top speed the autopilot lets it reach;
+* ``turn_speed``, then a turn asking ``turn_rate`` at that speed and at ``speed_high``: the
+  least turn radius of a car and the lateral-acceleration bound;
+* a stop, and ``turn_rate`` asked at standstill: the steering kind (a vehicle that turns
+  where it stands is skid-steered, one that does not has steered wheels).
 
-With the default steps it drives about 81 m ahead and 19 m to the right of where it starts
-(measured on the ardupilot-rover preset): give it 90 m by 25 m of clear ground.
+With the default steps it drives about 130 m ahead and 25 m to the right of where it starts
+(measured on the built-in model of ArduPilot's car-like rover): give it 140 m by 30 m of
+clear ground. The telemetry is asked at ``--rate`` and, where the autopilot denies that, at
+the highest rate below it that it accepts (said, and written in the result).
 From the telemetry (LOCAL_POSITION_NED and ATTITUDE, autopilot time) it fits, by least
 squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent:
 
@@ -16,6 +22,7 @@ squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent
   (``inner_loop.speed_integrator_s``), against the forward speed;
 * yaw-rate loop: dead time, slew, lag, steady gain, initial gain and its recovery time,
   against ATTITUDE.yawspeed;
+* steering and speed bounds: see :func:`fit_turning`;
 * estimate: heading bias = mean of (heading - course over ground) while driving straight;
   noise from second differences of heading, position and velocity on the straight legs.
 
@@ -57,48 +64,65 @@ statistics."""
 
 @dataclass(frozen=True)
 class Plan:
-    """The step sequence: (duration s, speed m/s, yaw rate rad/s) per leg."""
+    """The step sequence: named legs of (duration s, speed m/s, yaw rate rad/s)."""
 
     speed_low_m_s: float = 2.0
     speed_high_m_s: float = 3.0
     yaw_rate_rad_s: float = 0.2
+    turn_speed_m_s: float = 1.0
+    """The tight turn's speed: slow enough that a car's least radius bounds its yaw rate."""
+    turn_rate_rad_s: float = 2.5
+    """Asked in the tight and fast turns and at standstill: more than most rovers can do, so
+    that what comes back is the bound (turn radius, lateral acceleration, pivot rate)."""
+    speed_top_m_s: float = 8.0
+    """Asked on the last straight: the speed the autopilot lets the vehicle reach."""
+
+    @property
+    def named_legs(self) -> tuple[tuple[str, float, float, float], ...]:
+        v1, v2, w = self.speed_low_m_s, self.speed_high_m_s, self.yaw_rate_rad_s
+        big = self.turn_rate_rad_s
+        return (
+            ("rest", 2.0, 0.0, 0.0),
+            ("speed-low", 8.0, v1, 0.0),
+            ("speed-high", 7.0, v2, 0.0),
+            ("yaw-right", 6.0, v2, w),
+            ("yaw-left", 6.0, v2, -w),
+            ("straight", 4.0, v2, 0.0),
+            ("top-speed", 8.0, self.speed_top_m_s, 0.0),
+            ("slow", 5.0, self.turn_speed_m_s, 0.0),
+            ("tight-turn", 4.0, self.turn_speed_m_s, big),
+            ("fast-turn", 4.0, v2, big),
+            ("stop", 5.0, 0.0, 0.0),
+            ("pivot", 4.0, 0.0, big),
+            ("end", 2.0, 0.0, 0.0),
+        )
 
     @property
     def legs(self) -> tuple[tuple[float, float, float], ...]:
-        v1, v2, w = self.speed_low_m_s, self.speed_high_m_s, self.yaw_rate_rad_s
-        return (
-            (2.0, 0.0, 0.0),
-            (8.0, v1, 0.0),
-            (7.0, v2, 0.0),
-            (6.0, v2, w),
-            (6.0, v2, -w),
-            (4.0, v2, 0.0),
-            (3.0, 0.0, 0.0),
-        )
+        return tuple((d, v, w) for _, d, v, w in self.named_legs)
 
     @property
     def duration_s(self) -> float:
         return sum(d for d, _, _ in self.legs)
 
-    @property
-    def _first_turn_s(self) -> float:
-        """When the first yaw-rate step starts (the speed steps end)."""
+    def leg_window(self, name: str) -> tuple[float, float]:
+        """When the leg ``name`` starts and ends."""
         t0 = 0.0
-        for d, _, w in self.legs:
-            if w != 0.0:
-                return t0
+        for n, d, _, _ in self.named_legs:
+            if n == name:
+                return t0, t0 + d
             t0 += d
-        raise ValueError("the plan has no yaw-rate step")
+        raise KeyError(name)
 
     @property
     def speed_window_s(self) -> tuple[float, float]:
         """The speed steps, at rest to the first turn."""
-        return 0.0, self._first_turn_s
+        return 0.0, self.leg_window("yaw-right")[0]
 
     @property
     def yaw_window_s(self) -> tuple[float, float]:
-        """The yaw-rate steps, from just before the first to the final stop."""
-        return self._first_turn_s - 0.5, self.duration_s - self.legs[-1][0]
+        """The yaw-rate steps, from just before the first to the end of the straight."""
+        return self.leg_window("yaw-right")[0] - 0.5, self.leg_window("straight")[1]
 
     def at(self, t_s: float) -> tuple[float, float]:
         t0 = 0.0
@@ -160,6 +184,16 @@ class Identified:
     velocity_noise_m_s: float
     speed_rms_m_s: float
     yaw_rate_rms_rad_s: float
+    steering: str = "unicycle"
+    turn_radius_min_m: float = 0.0
+    lateral_accel_max_m_s2: float = math.inf
+    yaw_rate_max_rad_s: float = math.inf
+    pivot_yaw_rate_max_rad_s: float = math.inf
+    speed_max_m_s: float = math.inf
+    telemetry_rate_hz: float = 0.0
+
+    def _limit(self, value: float) -> str:
+        return ".inf" if math.isinf(value) else f"{value:.3g}"
 
     def vehicle_yaml(self) -> str:
         """The ``vehicle`` block to paste into a mission (and the leads it suggests)."""
@@ -169,8 +203,24 @@ class Identified:
                 "# identified by vfmav identify "
                 f"(fit RMS: speed {self.speed_rms_m_s:.3f} m/s, "
                 f"yaw rate {self.yaw_rate_rms_rad_s:.4f} rad/s)",
+                f"# telemetry at {self.telemetry_rate_hz:g} Hz",
                 "vehicle:",
-                f"  limits: {{accel_max_m_s2: {self.accel_max_m_s2:.3g}}}",
+                f"  steering: {self.steering}",
+                "  limits:",
+                f"    accel_max_m_s2: {self.accel_max_m_s2:.3g}",
+                f"    speed_max_m_s: {self._limit(self.speed_max_m_s)}",
+                f"    yaw_rate_max_rad_s: {self._limit(self.yaw_rate_max_rad_s)}",
+                f"    lateral_accel_max_m_s2: {self._limit(self.lateral_accel_max_m_s2)}",
+                *(
+                    [f"    turn_radius_min_m: {self.turn_radius_min_m:.3g}"]
+                    if self.steering == "ackermann"
+                    else []
+                ),
+                *(
+                    [f"    pivot_yaw_rate_max_rad_s: {self._limit(self.pivot_yaw_rate_max_rad_s)}"]
+                    if self.steering == "skid"
+                    else []
+                ),
                 f"  lags: {{speed_tau_s: {self.speed_tau_s:.3g}, "
                 f"yaw_rate_tau_s: {self.yaw_rate_tau_s:.3g}}}",
                 "  inner_loop:",
@@ -192,8 +242,12 @@ class Identified:
             ]
         )
 
-    def as_dict(self) -> dict[str, float]:
-        return dict(self.__dict__)
+    def as_dict(self) -> dict[str, float | str | None]:
+        """JSON-ready: an infinite limit (none seen) is None."""
+        return {
+            k: None if isinstance(v, float) and math.isinf(v) else v
+            for k, v in self.__dict__.items()
+        }
 
 
 # -- fitting ---------------------------------------------------------------------------------
@@ -420,14 +474,108 @@ def estimate_errors(
     )
 
 
-def fit(record: Record, plan: Plan) -> Identified:
+BOUND_SHARE = 0.9
+"""A turn that comes back below this share of the yaw rate asked met a bound."""
+LATERAL_SHARE = 0.95
+"""A skid-steer's fast turn below this share of its tight turn's yaw rate met the lateral
+bound (not the yaw-rate limit both would share)."""
+PIVOT_SHARE = 0.2
+"""A vehicle that turns where it stands at more than this share of the rate asked pivots."""
+
+
+@dataclass(frozen=True)
+class Turning:
+    """What the turn legs, the top-speed leg and the pivot say about the vehicle."""
+
+    steering: str
+    turn_radius_min_m: float
+    lateral_accel_max_m_s2: float
+    yaw_rate_max_rad_s: float
+    pivot_yaw_rate_max_rad_s: float
+    speed_max_m_s: float
+
+
+def _leg_tail(
+    a: dict[str, FloatArray], plan: Plan, name: str, tail_s: float
+) -> npt.NDArray[np.bool_]:
+    lo, hi = plan.leg_window(name)
+    return _window(a, max(lo, hi - tail_s), hi)
+
+
+def fit_turning(a: dict[str, FloatArray], plan: Plan) -> Turning:
+    """Steering kind, least turn radius, lateral-acceleration and yaw-rate bounds, pivot
+    rate and top speed, from the medians over the settled end of each leg:
+
+    * pivot (speed 0, the big yaw rate): a vehicle that turns pivots (``skid``), one that
+      does not has steered wheels (``ackermann``);
+    * tight turn (slow, the big yaw rate): for a car, radius = speed / yaw rate;
+    * fast turn (the high speed, the big yaw rate): a yaw rate held below the one asked is
+      the lateral-acceleration bound, yaw rate x speed;
+    * top speed (more than most autopilots allow): the speed reached, when below the ask."""
+    speed = a["vx"] * np.cos(a["heading"]) + a["vy"] * np.sin(a["heading"])
+    rate = np.abs(a["yaw_rate"])
+    big = plan.turn_rate_rad_s
+
+    def median(x: FloatArray, sel: npt.NDArray[np.bool_]) -> float:
+        return float(np.median(x[sel])) if sel.any() else 0.0
+
+    pivot = median(rate, _leg_tail(a, plan, "pivot", 2.0))
+    skid = pivot > PIVOT_SHARE * big
+    tight = _leg_tail(a, plan, "tight-turn", 2.0)
+    w_tight, v_tight = median(rate, tight), abs(median(speed, tight))
+    fast = _leg_tail(a, plan, "fast-turn", 1.5)
+    w_fast, v_fast = median(rate, fast), abs(median(speed, fast))
+    radius = 0.0
+    if not skid:
+        if w_tight <= 1e-3:
+            raise ValueError("the vehicle did not turn in the tight turn: nothing to fit")
+        radius = v_tight / w_tight
+    # the fast turn's yaw rate, held below the ask and below the tight turn's (at a third of
+    # its speed), is the lateral bound; what no other bound explains is the yaw-rate limit
+    lateral = math.inf
+    if w_fast < BOUND_SHARE * big and (not skid or w_fast < LATERAL_SHARE * w_tight):
+        lateral = w_fast * v_fast
+    unexplained = [
+        w
+        for w, explained in zip((w_tight, w_fast), (not skid, lateral < math.inf), strict=True)
+        if not explained
+    ]
+    seen = max(unexplained, default=math.inf)
+    yaw_max = seen if seen < BOUND_SHARE * big else math.inf
+    top = float(np.percentile(speed[_leg_tail(a, plan, "top-speed", 4.0)], 90))
+    return Turning(
+        "skid" if skid else "ackermann",
+        radius,
+        lateral,
+        yaw_max,
+        pivot if skid and pivot < BOUND_SHARE * big else math.inf,
+        top if top < BOUND_SHARE * plan.speed_top_m_s else math.inf,
+    )
+
+
+def _output_gain(yaw: Sequence[float], plan: Plan, leg: str) -> float:
+    """The fitted yaw loop's gain (initial gain recovering to the steady one) over the
+    settled end of ``leg``: a yaw-rate limit met before the loop's gain shows after it."""
+    _, _, _, gain, g0, recover = yaw
+    d = plan.leg_window(leg)[1] - plan.leg_window(leg)[0]
+    t = d - 1.0
+    share = 1.0 - math.exp(-t / recover) if recover > 0.0 else 1.0
+    return g0 + (gain - g0) * share
+
+
+def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identified:
     """Fit every parameter from one run's record."""
     a = record.arrays()
-    if len(a["t"]) < 100 or a["t"][-1] - a["t"][0] < plan.yaw_window_s[1]:
+    if len(a["t"]) < 100 or a["t"][-1] - a["t"][0] < plan.leg_window("pivot")[1] - 0.5:
         raise ValueError("the run ended before the plan did: nothing to fit")
     (accel, tau_v, integ), rms_v = fit_speed(a, plan)
     (dead, slew, tau_w, gain, g0, recover), rms_w = fit_yaw(a, plan)
     bias, hdg_noise, pos_noise, vel_noise = estimate_errors(a)
+    turning = fit_turning(a, plan)
+    # the model limits the yaw rate asked, before the loop's gain: the bound seen, over it
+    yaw_max = turning.yaw_rate_max_rad_s / _output_gain(
+        (dead, slew, tau_w, gain, g0, recover), plan, "tight-turn"
+    )
     return Identified(
         accel,
         tau_v,
@@ -444,6 +592,13 @@ def fit(record: Record, plan: Plan) -> Identified:
         vel_noise,
         rms_v,
         rms_w,
+        turning.steering,
+        turning.turn_radius_min_m,
+        turning.lateral_accel_max_m_s2,
+        yaw_max,
+        turning.pivot_yaw_rate_max_rad_s,
+        turning.speed_max_m_s,
+        telemetry_rate_hz,
     )
 
 

@@ -83,6 +83,10 @@ class VFGains:
     ``|F| max(dT, turn_time_s)``): a yaw-rate loop with dead time and slew cannot follow a
     command that asks for the whole heading error in one period, and the command then jumps
     toward its limits step after step.
+    creep_speed_m_s: in the autopilot form, for a vehicle that cannot pivot
+    (:attr:`Limits.can_pivot`), the forward speed sent when the force points away from the
+    heading and the law would ask for less: the speed at which the vehicle can turn (see
+    :func:`creep`). 0 = never creep.
     """
 
     k: float = 0.1
@@ -94,6 +98,7 @@ class VFGains:
     speed_lead_s: float = 0.0
     speed_band_m_s: float = 0.5
     turn_time_s: float = 0.0
+    creep_speed_m_s: float = 1.0
 
 
 def centripetal_force(
@@ -122,6 +127,49 @@ def centripetal_force(
     return magnitude * ux, magnitude * uy
 
 
+CREEP_ANGLE_RAD = math.radians(30.0)
+"""The force this far or more off the heading asks a vehicle that cannot pivot to creep."""
+CREEP_MIN_OFFSET_M = 0.5
+"""A force below the spring's pull at this offset (``k * 0.5 m``) never makes a vehicle creep
+(a car stopped at the end of its path a few centimetres off it stays stopped)."""
+BEHIND_RAD = math.radians(150.0)
+"""A force this far or more off the heading is behind the vehicle: its lateral part is noise,
+so a creeping vehicle keeps turning the way it turned before (no flipping between sides)."""
+
+
+def creep(
+    raw_v: float,
+    raw_w: float,
+    f_fwd: float,
+    f_lat: float,
+    total: float,
+    gains: VFGains,
+    limits: Limits,
+    side: float,
+) -> tuple[float, float, float]:
+    """A vehicle that cannot turn where it stands, asked to turn toward a force well off its
+    heading (more than :data:`CREEP_ANGLE_RAD`) at less than ``gains.creep_speed_m_s``: send
+    that speed instead (within the speed limits), and with the force beside or behind the
+    vehicle (more than 90 degrees off) turn at full lock toward it, on the side it turned
+    before when the force is behind (:data:`BEHIND_RAD`). Returns (speed, yaw rate, side);
+    side 0 = not creeping."""
+    off = math.atan2(f_lat, f_fwd)
+    if (
+        gains.creep_speed_m_s <= 0.0
+        or limits.can_pivot
+        or abs(off) < CREEP_ANGLE_RAD
+        or total < gains.k * CREEP_MIN_OFFSET_M
+    ):
+        return raw_v, raw_w, 0.0
+    v = max(raw_v, min(gains.creep_speed_m_s, limits.speed_max_m_s))
+    turn = math.copysign(1.0, f_lat) if f_lat != 0.0 else (side or 1.0)
+    if abs(off) >= BEHIND_RAD and side != 0.0:
+        turn = side
+    if abs(off) > math.pi / 2.0:
+        return v, turn * limits.yaw_rate_bound(v), turn
+    return v, raw_w, turn
+
+
 def predict(state: VehicleState, yaw_rate_rad_s: float, ahead_s: float) -> VehicleState:
     """Where the vehicle will be ``ahead_s`` from now holding its speed and ``yaw_rate_rad_s``
     (along the arc they describe)."""
@@ -140,12 +188,14 @@ def guide(
     avoidance: AvoidanceParams | None = None,
     previous_speed_m_s: float | None = None,
     speed_state_m_s: float | None = None,
+    creep_side: float = 0.0,
 ) -> Command:
     """One step of the law: forces, raw command, then limits (once).
 
     ``previous_speed_m_s`` is the last speed commanded, for the acceleration limit;
     ``speed_state_m_s`` the autopilot form's speed state from the last step (None: start
-    from the measured speed).
+    from the measured speed); ``creep_side`` the side (+1 right, -1 left, 0 none) the last
+    step's creep turned to (:func:`creep`).
     """
     psi = state.heading_rad
     fx, fy = math.cos(psi), math.sin(psi)
@@ -187,6 +237,12 @@ def guide(
     # reversing flips the turn; a speed within the floor (noise about a standstill) does not
     backwards = v < -gains.turn_speed_floor_m_s
     raw_w = (-1.0 if backwards else 1.0) * (f_lat + f_obs) / divisor
+    side = 0.0
+    if gains.form != "paper" and not limits.can_pivot:
+        total = math.hypot(f_fwd, f_lat + f_obs)
+        raw_v, raw_w, side = creep(
+            raw_v, raw_w, f_fwd, f_lat + f_obs, total, gains, limits, creep_side
+        )
     prev = v if previous_speed_m_s is None else previous_speed_m_s
     speed, yaw_rate, sat = limits.apply(raw_v, raw_w, prev, dt_s)
     return Command(
@@ -202,4 +258,5 @@ def guide(
         f_lat,
         obstacle,
         speed_state_m_s=v_state,
+        creep_side=side,
     )

@@ -109,6 +109,12 @@ class LimitsSpec:
     speed_max_m_s: float = num(math.inf, 0.0, inf=True)
     yaw_rate_max_rad_s: float = num(math.inf, 0.0, lo_open=True, inf=True)
     accel_max_m_s2: float = num(math.inf, 0.0, lo_open=True, inf=True)
+    turn_radius_min_m: float = num(0.0, 0.0, 1e4)
+    """The least turn radius of a vehicle with ``steering: ackermann`` (m, > 0 for it)."""
+    lateral_accel_max_m_s2: float = num(math.inf, 0.0, lo_open=True, inf=True)
+    """|omega| <= this / |v| at any steering (ArduPilot's ATC_TURN_MAX_G times g)."""
+    pivot_yaw_rate_max_rad_s: float = num(math.inf, 0.0, lo_open=True, inf=True)
+    """The yaw-rate limit of a ``steering: skid`` vehicle turning where it stands."""
 
 
 @dataclass(frozen=True)
@@ -140,16 +146,20 @@ class EstimateSpec:
     velocity_noise_m_s: float = num(0.0, 0.0, 100.0)
 
 
-PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+PRESETS: dict[str, dict[str, Any]] = {
     "ideal": {},
-    # ArduPilot Rover 4.7 (SITL, default tuning) as measured through GUIDED: see the README's
-    # "the ardupilot-rover preset" and tests/test_inner_loop.py for each figure
+    # ArduPilot Rover 4.7 (SITL, default tuning, --model rover: car-like) as measured through
+    # GUIDED: the inner loops from step responses (the README's "the ardupilot-rover preset"
+    # and tests/test_inner_loop.py for each figure), the steering by vfmav identify
     "ardupilot-rover": {
+        "steering": "ackermann",
         "limits": {
             "speed_min_m_s": 0.0,
-            "speed_max_m_s": 5.0,  # WP_SPEED
-            "yaw_rate_max_rad_s": 1.2,  # ATC_TURN_MAX_G 0.6 g at 5 m/s
+            "speed_max_m_s": 5.0,  # WP_SPEED (identify: 5.04)
+            "yaw_rate_max_rad_s": math.radians(120.0),  # ATC_STR_RAT_MAX
             "accel_max_m_s2": 1.0,  # ATC_ACCEL_MAX
+            "turn_radius_min_m": 0.907,  # identify (SIM_Rover: 1.8 m turning circle)
+            "lateral_accel_max_m_s2": 5.51,  # identify (ATC_TURN_MAX_G 0.6 g = 5.88)
         },
         "lags": {"speed_tau_s": 0.65, "yaw_rate_tau_s": 0.01},
         "inner_loop": {
@@ -170,12 +180,46 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 """Vehicle presets: the blocks a ``vehicle.preset`` fills in; what the mission gives wins."""
 
+_GPS_NOISE = {  # a good RTK-less GPS and EKF (guesses: the SITLs' estimates are smooth)
+    "heading_noise_rad": math.radians(0.2),
+    "position_noise_m": 0.02,
+    "velocity_noise_m_s": 0.03,
+}
+# ArduPilot Rover 4.7 SITL --model rover-skid (rover-skid.parm), by vfmav identify
+PRESETS["ardupilot-rover-skid"] = {
+    "steering": "skid",
+    "limits": {
+        "speed_min_m_s": 0.0,
+        "speed_max_m_s": 3.0,  # WP_SPEED of rover-skid.parm (identify: 3.00)
+        "yaw_rate_max_rad_s": 2.10,  # ATC_STR_RAT_MAX 120 deg/s
+        "accel_max_m_s2": 0.982,
+        "lateral_accel_max_m_s2": 4.60,
+        "pivot_yaw_rate_max_rad_s": 2.10,
+    },
+    "lags": {"speed_tau_s": 0.237, "yaw_rate_tau_s": 0.0279},
+    "inner_loop": {
+        "speed_integrator_s": 1.32,
+        "yaw_dead_time_s": 0.074,
+        "yaw_accel_max_rad_s2": 2.19,
+        "yaw_gain": 1.0,
+        "yaw_initial_gain": 2.06,  # for 39 ms after a change: the rate loop's kick
+        "yaw_recover_s": 0.0385,
+    },
+    "estimate": {"heading_bias_rad": 0.0141, **_GPS_NOISE},
+}
+
 
 @dataclass(frozen=True)
 class VehicleSpec:
-    """``preset`` fills limits, lags, inner_loop and estimate; fields given override it."""
+    """``preset`` fills steering, limits, lags, inner_loop and estimate; fields given
+    override it. ``steering``: ``unicycle`` (turns at any speed, the paper's), ``skid``
+    (pivots where it stands, up to ``limits.pivot_yaw_rate_max_rad_s``) or ``ackermann``
+    (steered wheels: no turn at rest, ``|omega| <= |v| / limits.turn_radius_min_m``)."""
 
-    preset: Literal["ideal", "ardupilot-rover"] = "ideal"
+    preset: Literal["ideal", "ardupilot-rover", "ardupilot-rover-skid", "px4-rover-ackermann"] = (
+        "ideal"
+    )
+    steering: Literal["unicycle", "skid", "ackermann"] = "unicycle"
     start: VehicleStartSpec = VehicleStartSpec()
     limits: LimitsSpec = LimitsSpec()
     lags: LagsSpec = LagsSpec()
@@ -207,7 +251,14 @@ class GuidanceSpec:
     0 = the course over ground is the measured velocity's direction; > 0 = the reported
     heading plus the slow mean (first order, this time constant, s) of course minus heading:
     the heading's smoothness with the velocity's lack of bias, for estimators whose velocity
-    direction is noisy (see :meth:`vfmav.guidance.Guidance.over_ground`)."""
+    direction is noisy (see :meth:`vfmav.guidance.Guidance.over_ground`).
+
+    creep_speed_m_s: for a vehicle that cannot pivot (``vehicle.steering: ackermann``), the
+    speed sent to turn toward a force well off the heading (0 = never; see
+    :func:`vfmav.law.creep`). speed_follow: in path mode (autopilot form), the reference
+    speed is the path's, but at most the vehicle's speed limit and the measured speed plus
+    ``speed_band_m_s``, and the curvature feed-forward uses it (a vehicle held below the
+    path's speed is not steered for a speed it does not have)."""
 
     law: Literal["vf", "nlgl", "pure-pursuit"] = "vf"
     form: Literal["autopilot", "paper"] = "autopilot"
@@ -222,6 +273,8 @@ class GuidanceSpec:
     centripetal: bool = True
     feedforward: Literal["paper", "reference-acceleration"] = "paper"
     turn_speed_floor_m_s: float = num(0.1, 0.0, 100.0, lo_open=True)
+    creep_speed_m_s: float = num(1.0, 0.0, 100.0)
+    speed_follow: bool = True
     nlgl: NLGLSpec = NLGLSpec()
     pure_pursuit: PurePursuitSpec = PurePursuitSpec()
 
@@ -307,6 +360,9 @@ class SitlSpec:
     guided_timeout_s: float = num(3.0, 0.0, 600.0, lo_open=True)
     physics_rate_hz: float = num(200.0, 10.0, 5000.0)
     seed: int = 0
+    loop_rate_hz: float = num(0.0, 0.0, 1000.0)
+    """The ArduPilot personality's scheduler rate (SCHED_LOOP_RATE): a stream faster than it
+    can keep is denied as ArduPilot denies it (0 = any rate)."""
 
 
 @dataclass(frozen=True)
@@ -545,7 +601,9 @@ def _with_preset(data: Mapping[str, Any]) -> Mapping[str, Any]:
     merged = dict(vehicle)
     for block, values in preset.items():
         given = vehicle.get(block)
-        if given is None:
+        if not isinstance(values, Mapping):  # a scalar such as steering
+            merged.setdefault(block, values)
+        elif given is None:
             merged[block] = dict(values)
         elif isinstance(given, Mapping):
             merged[block] = {**values, **given}
@@ -658,6 +716,11 @@ def _check(m: Mission, loader: _Loader) -> None:
             f"is false (got {g.k:g}; |omega_r| reaches {omega_max:.4g} rad/s in {omega_where})",
         )
     lim = m.vehicle.limits
+    if m.vehicle.steering == "ackermann" and lim.turn_radius_min_m <= 0.0:
+        raise loader.fail(
+            "vehicle.limits.turn_radius_min_m",
+            "must be > 0 for steering: ackermann (the least turn radius, m)",
+        )
     if lim.speed_min_m_s > lim.speed_max_m_s:
         raise loader.fail(
             "vehicle.limits.speed_min_m_s",

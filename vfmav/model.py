@@ -13,6 +13,8 @@ Yaw-rate loop: the setpoint is clamped to ``limits.yaw_rate_max_rad_s``, delayed
 ``yaw_dead_time_s``, slewed at ``yaw_accel_max_rad_s2``, lagged by ``yaw_rate_tau_s``, and
 scaled by a gain that starts at ``yaw_initial_gain`` after each change and settles to
 ``yaw_gain`` with time constant ``yaw_recover_s`` (a steering integrator catching up).
+The yaw rate that comes out is bounded by the steering at the speed of the moment
+(:meth:`vfmav.types.Limits.yaw_rate_bound`: a car at full lock turns with its speed).
 
 With every parameter at its default (the ``ideal`` preset) the vehicle does what it is told at
 once, the paper's case. Positions integrate exactly along the arc each sub-step describes.
@@ -165,6 +167,7 @@ class Unicycle:
         v, ramp, integral = speed_response(
             self, s.speed_m_s, ramp, lp.speed_integral_m_s, v_target, dt
         )
+
         clock = lp.clock_s + dt
         delayed, pending = lp.yaw_delayed_rad_s, lp.pending
         if ip.yaw_dead_time_s > 0.0:
@@ -177,6 +180,9 @@ class Unicycle:
         slewed, lagged, catch_up, w = yaw_response(
             self, lp.yaw_slewed_rad_s, lp.yaw_lagged_rad_s, lp.yaw_catch_up_rad_s, delayed, dt
         )
+        if self.limits.speed_bound:  # steering: the turn the vehicle can make at its speed
+            bound = self.limits.yaw_rate_bound(v)
+            w = max(-bound, min(bound, w))
         loop = LoopState(clock, ramp, integral, pending, delayed, slewed, lagged, catch_up)
         x, y, psi = arc(s.x_m, s.y_m, s.heading_rad, v, w, dt)
         return UnicycleState(x, y, psi, v, w, loop)

@@ -71,19 +71,61 @@ class Saturation:
 NO_SATURATION = Saturation()
 
 
+Steering = Literal["unicycle", "skid", "ackermann"]
+
+PIVOT_SPEED_M_S = 0.3
+"""Below this forward speed a skid-steered vehicle is pivoting: its yaw rate is bounded by
+``Limits.pivot_yaw_rate_max_rad_s`` (the tracks scrub; ArduPilot's skid rover turns at most
+ATC_STR_RAT_MAX where it stands)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Limits:
-    """Vehicle limits, applied once to every command. Infinite = no limit."""
+    """Vehicle limits, applied once to every command. Infinite = no limit.
+
+    ``steering`` says how the vehicle turns: ``unicycle`` (the paper's: any yaw rate at any
+    speed, up to ``yaw_rate_max_rad_s``), ``skid`` (pivots: below :data:`PIVOT_SPEED_M_S` at
+    most ``pivot_yaw_rate_max_rad_s``) or ``ackermann`` (steered wheels: ``|omega| <= |v| /
+    turn_radius_min_m``, no turn at rest). For every kind ``|omega| <= lateral_accel_max_m_s2
+    / |v|`` as well: :meth:`yaw_rate_bound`.
+    """
 
     speed_min_m_s: float = 0.0
     speed_max_m_s: float = math.inf
     yaw_rate_max_rad_s: float = math.inf
     accel_max_m_s2: float = math.inf
+    steering: Steering = "unicycle"
+    turn_radius_min_m: float = 0.0
+    lateral_accel_max_m_s2: float = math.inf
+    pivot_yaw_rate_max_rad_s: float = math.inf
+
+    @property
+    def can_pivot(self) -> bool:
+        """Whether the vehicle can turn without moving."""
+        return self.steering != "ackermann" or self.turn_radius_min_m <= 0.0
+
+    @property
+    def speed_bound(self) -> bool:
+        """Whether the yaw-rate bound depends on the speed at all."""
+        return self.steering != "unicycle" or not math.isinf(self.lateral_accel_max_m_s2)
+
+    def yaw_rate_bound(self, speed_m_s: float) -> float:
+        """The largest |yaw rate| the vehicle can turn at forward speed ``speed_m_s``."""
+        w = self.yaw_rate_max_rad_s
+        v = abs(speed_m_s)
+        if v > 0.0 and self.lateral_accel_max_m_s2 < w * v:
+            w = self.lateral_accel_max_m_s2 / v
+        if self.steering == "ackermann" and self.turn_radius_min_m > 0.0:
+            w = min(w, v / self.turn_radius_min_m)
+        elif self.steering == "skid" and v < PIVOT_SPEED_M_S:
+            w = min(w, self.pivot_yaw_rate_max_rad_s)
+        return w
 
     def apply(
         self, speed_m_s: float, yaw_rate_rad_s: float, previous_speed_m_s: float, dt_s: float
     ) -> tuple[float, float, Saturation]:
-        """Clamp a raw command; return (speed, yaw rate, what bound).
+        """Clamp a raw command; return (speed, yaw rate, what bound). The yaw rate is
+        bounded at the commanded speed (:meth:`yaw_rate_bound`).
 
         The acceleration limit bounds the change from ``previous_speed_m_s``, the last speed
         commanded (or the measured speed when there is none): a slew limit on the setpoint.
@@ -98,7 +140,7 @@ class Limits:
         low = v < self.speed_min_m_s
         high = v > self.speed_max_m_s
         v = min(max(v, self.speed_min_m_s), self.speed_max_m_s)
-        w_max = self.yaw_rate_max_rad_s
+        w_max = self.yaw_rate_bound(v) if self.speed_bound else self.yaw_rate_max_rad_s
         sat_w = abs(yaw_rate_rad_s) > w_max
         w = max(-w_max, min(w_max, yaw_rate_rad_s))
         if not (low or high or accel or sat_w):
@@ -124,6 +166,8 @@ class Command:
     extra: dict[str, float] = field(default_factory=dict)
     speed_state_m_s: float | None = None
     """The autopilot form's internal speed state after this step (None in the paper form)."""
+    creep_side: float = 0.0
+    """+1 / -1: the step crept turning right / left (:func:`vfmav.law.creep`); 0: it did not."""
 
     @property
     def saturated(self) -> bool:

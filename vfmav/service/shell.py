@@ -65,6 +65,8 @@ KEEP_ROWS = 30_000
 under ``--out`` every row streams to the CSV as it comes."""
 POSE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE")
 SENSOR_STREAMS = ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE")
+RATE_STEPS_HZ = (100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 5.0)
+"""The telemetry rates tried, from the one asked down, when the autopilot denies a rate."""
 UPLINK_HOUSEKEEPING_HZ = {"HEARTBEAT": 1.0, "TIMESYNC": 1.0}
 
 
@@ -573,19 +575,52 @@ class GuidanceService:
         else:
             log.info("link budget: %s", plan.describe())
 
+    async def _interval(self, name: str, rate_hz: float) -> int:
+        """Ask for ``name`` at ``rate_hz``; the result (-1: no answer)."""
+        msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+        try:
+            return await self.commands.run(
+                self.target, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz
+            )
+        except CommandError:
+            return -1
+
+    async def _pose_rate(self, rate: float) -> float:
+        """The highest rate, from ``rate`` down the steps of :data:`RATE_STEPS_HZ`, that the
+        autopilot accepts for every pose stream (ArduPilot denies a rate its scheduler loop
+        cannot keep: 50 Hz at SCHED_LOOP_RATE 50); said when it is below the one asked."""
+        for r in (rate, *(s for s in RATE_STEPS_HZ if s < rate)):
+            results = [await self._interval(name, r) for name in POSE_STREAMS]
+            if all(x == mav.MAV_RESULT_ACCEPTED for x in results):
+                if r < rate:
+                    log.warning(
+                        "TELEMETRY RATE: the autopilot refused %g Hz for the pose; it accepts "
+                        "%g Hz, which the service uses",
+                        rate,
+                        r,
+                    )
+                    self.pose_rate_hz = r
+                    self.core.pose_rate_hz = r
+                return r
+            if not any(x == mav.MAV_RESULT_DENIED for x in results):
+                break  # not a rate it cannot keep: unsupported, or no answer
+            if r <= max(self.profile.min_rate_hz if self.profile else 0.0, 2.0 / self.core.stale_s):
+                break
+        return 0.0
+
     async def _configure(self, initial: bool = True) -> None:
         """Ask for the stream rates (and, the first time, the home for degree waypoints)."""
         rate = self.pose_rate_hz
-        interval_us = 1e6 / rate
         fallback = False
+        if await self._pose_rate(rate):
+            rate = self.pose_rate_hz
+        else:
+            fallback = True
+            log.warning("SET_MESSAGE_INTERVAL for the pose streams refused at every rate")
         for name in self.streams:
-            msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
-            try:
-                result = await self.commands.run(
-                    self.target, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us
-                )
-            except CommandError:
-                result = -1
+            if name in POSE_STREAMS:
+                continue
+            result = await self._interval(name, rate)
             if result != mav.MAV_RESULT_ACCEPTED:
                 fallback = True
                 log.warning("SET_MESSAGE_INTERVAL for %s refused (%d)", name, result)
