@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -46,6 +47,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from vfmav import guidance, mission  # noqa: E402
 from vfmav.geo import Home, from_ned  # noqa: E402
+from vfmav.identify import vehicle_block  # noqa: E402
 
 mav = mavutil.mavlink
 HOME = "-35.363261,149.165230,584,0"
@@ -69,6 +71,9 @@ class Vehicle:
     model: str
     label: str
     missions: tuple[str, ...]
+    identify_args: tuple[str, ...] = ()
+    """vfmav identify's steps for this vehicle: the yaw-rate steps at the missions' speed
+    where the autopilot allows it (a steering loop's shortfall depends on the speed)."""
 
 
 VEHICLES = (
@@ -78,6 +83,7 @@ VEHICLES = (
         "rover",
         "ArduPilot 4.7-dev, --model rover (car)",
         ("rover_path_following", "rover_curve"),
+        ("--speed-low", "3", "--speed-high", "5"),
     ),
     Vehicle(
         "ap-rover-skid",
@@ -376,15 +382,16 @@ def set_param(m: Any, name: str, value: float, timeout_s: float = 10.0) -> bool:
     return False
 
 
-def raise_speed_cap(v: Vehicle, name: str, m: Any) -> str:
+def raise_speed_cap(v: Vehicle, name: str, m: Any, dry: bool = False) -> str:
     """A trajectory must be caught up with: ArduPilot's WP_SPEED (its GUIDED speed cap) is
     set to the mission's speed limit (rover_curve: 7 m/s against the default 5). Paths keep
-    the vehicle's own cap (the skid rover's 3 m/s is part of what is measured)."""
+    the vehicle's own cap (the skid rover's 3 m/s is part of what is measured). ``dry``:
+    only say whether it would."""
     sc = scenario_of(name)
     cap = sc.vehicle.limits.speed_max_m_s
     if v.autopilot != "ardupilot" or sc.trajectory is None or not math.isfinite(cap):
         return ""
-    if not set_param(m, "WP_SPEED", cap):
+    if not dry and not set_param(m, "WP_SPEED", cap):
         raise RuntimeError(f"WP_SPEED {cap:g} was not accepted")
     return f"WP_SPEED {cap:g}"
 
@@ -399,7 +406,7 @@ def fly_identify(v: Vehicle, b: Booted, m: Any, out: Path, speedup: float) -> Ro
     out.mkdir(parents=True, exist_ok=True)
     cmd = [
         sys.executable, "-m", "vfmav.cli", "identify", "--connect", b.vfmav_conn,
-        "--autopilot", v.autopilot, "--wait", "120", "--json",
+        "--autopilot", v.autopilot, "--wait", "120", "--json", *v.identify_args,
     ]  # fmt: skip
     t0 = time.monotonic()
     if v.autopilot == "ardupilot":
@@ -417,7 +424,7 @@ def fly_identify(v: Vehicle, b: Booted, m: Any, out: Path, speedup: float) -> Ro
         said = ""
         while not (armed and in_mode) and proc.poll() is None and time.monotonic() - t0 < 120:
             pilot.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            in_mode = in_mode or enter_mode(pilot, mode, tries=1)
+            in_mode = in_mode or enter_mode(pilot, mode, 1, v.autopilot == "px4")
             if in_mode and not armed:
                 result = command(pilot, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
                 armed = result == 0
@@ -446,6 +453,59 @@ def fly_identify(v: Vehicle, b: Booted, m: Any, out: Path, speedup: float) -> Ro
         )  # fmt: skip
     else:
         row.note = (stderr.strip().splitlines() or ["no output"])[-1][:120]
+    return row
+
+
+def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
+    """The vehicle block ``vfmav identify`` measured on this autopilot, flown on the same
+    mission in the built-in SITL (lockstep demo): how well the identified model predicts
+    the real run. The mission's own speed limit stays where it is lower (the service plans
+    with the lower of the two, as it did live)."""
+    found = out_root / v.key / "identify_identify" / "identified.json"
+    row = Row(v.key, name, "built-in SITL, identified model")
+    if not found.exists():
+        row.note = "no identify result to fly"
+        return row
+    result = json.loads(found.read_text().strip().splitlines()[-1])
+    data = yaml.safe_load((ROOT / "configs" / f"{name}.yaml").read_text())
+    block = vehicle_block(result)
+    given = data.get("vehicle", {})
+    block["start"] = given.get("start", {})
+    cap = given.get("limits", {}).get("speed_max_m_s")
+    if cap is not None and raise_speed_cap(v, name, None, dry=True):
+        block["limits"]["speed_max_m_s"] = float(cap)  # make real raised the autopilot's cap
+    elif cap is not None:
+        block["limits"]["speed_max_m_s"] = min(float(cap), block["limits"]["speed_max_m_s"])
+    data["vehicle"] = block
+    out.mkdir(parents=True, exist_ok=True)
+    copy = out / f"{name}.yaml"
+    copy.write_text(yaml.safe_dump(data, sort_keys=False))
+    cmd = [
+        sys.executable, "-m", "vfmav.cli", "demo", str(copy), "--lockstep",
+        "--out", str(out), "--json",
+    ]  # fmt: skip
+    t0 = time.monotonic()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    row.wall_s = time.monotonic() - t0
+    row.exit_status = str(r.returncode)
+    (out / "vfmav.log").write_text(r.stderr)
+    lines = r.stdout.strip().splitlines()
+    if not lines:
+        row.note = (r.stderr.strip().splitlines() or ["no output"])[-1][:120]
+        return row
+    m = json.loads(lines[-1])
+    row.final_m = m["final_tracking_error_m"]
+    row.settling_s = m["settling_time_s"]
+    row.mean_speed_m_s = m["mean_speed_m_s"]
+    row.saturated = m["saturated_fraction"]
+    csv_path = next(out.glob(f"{name}_*.csv"))
+    with csv_path.open() as f:
+        rows = list(csv.DictReader(f))
+    t = np.array([float(q["t_s"]) for q in rows])
+    x = np.array([float(q["x_m"]) for q in rows])
+    y = np.array([float(q["y_m"]) for q in rows])
+    for k, val in cross_track_rows(name, t, x, y).items():
+        setattr(row, k, val)
     return row
 
 
@@ -488,10 +548,16 @@ def _mission_items(
     return items
 
 
-def enter_mode(m: Any, params: tuple[float, float, float], tries: int = 10) -> bool:
+def enter_mode(
+    m: Any, params: tuple[float, float, float], tries: int = 10, px4: bool | None = None
+) -> bool:
     """DO_SET_MODE until the heartbeat shows the mode (PX4 acknowledges AUTO.MISSION, then
-    refuses it while it is still checking a mission just uploaded)."""
-    want = int(params[1]) if params[2] == 0.0 else (int(params[1]) << 16) | (int(params[2]) << 24)
+    refuses it while it is still checking a mission just uploaded). PX4's custom_mode packs
+    the main mode in bits 16-23 and the sub-mode in 24-31 (``px4`` None: PX4 when a sub-mode
+    is given)."""
+    if px4 is None:
+        px4 = params[2] != 0.0
+    want = (int(params[1]) << 16) | (int(params[2]) << 24) if px4 else int(params[1])
     for _ in range(tries):
         command(m, mav.MAV_CMD_DO_SET_MODE, *params)
         end = time.monotonic() + 2.0
@@ -690,6 +756,10 @@ def plot_compare(vehicle: str, name: str, out: Path, runs: list[tuple[str, Path]
 
 
 # -- the table ----------------------------------------------------------------------------
+def _noted(row: Row) -> str:
+    return f" ({row.note})" if row.note else ""
+
+
 def _f(v: float | None, digits: int = 3) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -720,7 +790,7 @@ def plan(v: Vehicle) -> list[tuple[str, str]]:
     case)."""
     out = [("identify", "identify")]
     for name in v.missions:
-        out += [(name, "vf"), (name, "nlgl")]
+        out += [(name, "vf"), (name, "nlgl"), (name, "model")]
         if scenario_of(name).trajectory is None:
             out += [(name, "auto5"), (name, "auto20")]
     if v.autopilot == "px4":
@@ -734,7 +804,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, default=5.0, help="the SITLs' speed-up")
     p.add_argument("--only", action="append", default=[], help="vehicle keys to fly")
     p.add_argument(
-        "--methods", default="identify,vf,nlgl,auto5,auto20,vf-yaw-rate", help="comma-separated"
+        "--methods",
+        default="identify,vf,nlgl,model,auto5,auto20,vf-yaw-rate",
+        help="comma-separated",
     )
     args = p.parse_args(argv)
     roots = {"ardupilot": os.environ.get("ARDUPILOT_ROOT"), "px4": os.environ.get("PX4_ROOT")}
@@ -759,11 +831,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         for i, (v, name, meth) in enumerate(jobs, 1):
             root = Path(os.path.expanduser(roots[v.autopilot] or ""))
             run_dir = args.out / v.key / f"{name}_{meth}"
+            what = (
+                "the built-in SITL" if meth == "model" else f"booting the SITL (x{args.speedup:g})"
+            )
             say(
-                f"[{i}/{len(jobs)}] {v.key} {name} {meth}: booting the SITL "
-                f"(x{args.speedup:g}) ... ({time.monotonic() - started:.0f} s so far)"
+                f"[{i}/{len(jobs)}] {v.key} {name} {meth}: {what} ... "
+                f"({time.monotonic() - started:.0f} s so far)"
             )
             try:
+                if meth == "model":
+                    row = fly_model(v, name, args.out, run_dir)
+                    rows.append(row)
+                    say(f"    peak {_f(row.peak_m)} m, RMS {_f(row.rms_m)} m{_noted(row)}")
+                    continue
                 with booted(v, root, args.speedup) as (b, m):
                     if meth == "identify":
                         row = fly_identify(v, b, m, run_dir, args.speedup)

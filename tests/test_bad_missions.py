@@ -486,6 +486,30 @@ ROWS = [
         "must be > 0",
     ),
     Bad(
+        "ackermann_without_a_radius",
+        BASE + "vehicle: {steering: ackermann}\n",
+        "vehicle.limits.turn_radius_min_m",
+        "must be > 0 for steering: ackermann",
+    ),
+    Bad(
+        "unknown_steering",
+        BASE + "vehicle: {steering: tank}\n",
+        "vehicle.steering",
+        "must be one of unicycle, skid, ackermann",
+    ),
+    Bad(
+        "zero_lateral_limit",
+        BASE + "vehicle: {limits: {lateral_accel_max_m_s2: 0}}\n",
+        "vehicle.limits.lateral_accel_max_m_s2",
+        "must be > 0",
+    ),
+    Bad(
+        "negative_creep",
+        BASE + "guidance: {creep_speed_m_s: -1}\n",
+        "guidance.creep_speed_m_s",
+        "must be >= 0",
+    ),
+    Bad(
         "negative_lag",
         BASE + "vehicle: {lags: {speed_tau_s: -1}}\n",
         "vehicle.lags.speed_tau_s",

@@ -143,6 +143,30 @@ def create_parser() -> argparse.ArgumentParser:
     )
     i.add_argument("--json", action="store_true", help="print the result as one JSON object")
     _signing_arg(i)
+
+    t = sub.add_parser(
+        "tune",
+        help="search the vf law's gains (k, c, leads) for a mission by batch simulation",
+    )
+    t.add_argument("mission", help="mission YAML file")
+    t.add_argument(
+        "--vehicle", metavar="FILE", help="a YAML file whose vehicle: block replaces the mission's"
+    )
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    t.add_argument("--write", metavar="OUT.yaml", help="write the mission with the chosen gains")
+    for flag, what in (
+        ("--k", "spring constants k"),
+        ("--zeta", "damping ratios c / (2 sqrt k)"),
+        ("--speed-lead", "speed leads (s)"),
+        ("--yaw-lead", "yaw leads (s)"),
+    ):
+        t.add_argument(flag, metavar="LIST", help=f"comma-separated {what} (default: a grid)")
+    t.add_argument(
+        "--margin", type=float, default=1.5, metavar="F", help="factor on lags and dead time"
+    )
+    t.add_argument("--settle", type=float, metavar="S", help="judge the run from S s on")
+    t.add_argument("--plot", metavar="FILE.png", help="the map (default out/NAME_tune.png)")
+    t.add_argument("--no-plot", action="store_true", help="draw no map")
     return p
 
 
@@ -502,7 +526,22 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"sim": cmd_sim, "run": cmd_run, "demo": cmd_demo, "identify": cmd_identify}
+def cmd_tune(args: argparse.Namespace) -> int:
+    from vfmav import tune
+
+    try:
+        return tune.main(args)
+    except tune.TuneError as exc:
+        raise UserError(str(exc)) from None
+
+
+COMMANDS = {
+    "sim": cmd_sim,
+    "run": cmd_run,
+    "demo": cmd_demo,
+    "identify": cmd_identify,
+    "tune": cmd_tune,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -40,6 +40,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -248,6 +249,42 @@ class Identified:
             k: None if isinstance(v, float) and math.isinf(v) else v
             for k, v in self.__dict__.items()
         }
+
+
+VEHICLE_BLOCKS = {
+    "limits": (
+        "accel_max_m_s2",
+        "speed_max_m_s",
+        "yaw_rate_max_rad_s",
+        "lateral_accel_max_m_s2",
+        "turn_radius_min_m",
+        "pivot_yaw_rate_max_rad_s",
+    ),
+    "lags": ("speed_tau_s", "yaw_rate_tau_s"),
+    "inner_loop": (
+        "speed_integrator_s",
+        "yaw_dead_time_s",
+        "yaw_accel_max_rad_s2",
+        "yaw_gain",
+        "yaw_initial_gain",
+        "yaw_recover_s",
+    ),
+    "estimate": ("heading_bias_rad", "heading_noise_rad", "position_noise_m", "velocity_noise_m_s"),
+}
+"""Where each identified figure goes in a mission's ``vehicle`` block."""
+
+
+def vehicle_block(result: dict[str, Any]) -> dict[str, Any]:
+    """A mission's ``vehicle`` block (as data) from an identify result (:meth:`Identified.
+    as_dict`, or its ``--json`` output): None (no bound seen) is no limit."""
+    block: dict[str, Any] = {"preset": "ideal", "steering": result.get("steering", "unicycle")}
+    for name, keys in VEHICLE_BLOCKS.items():
+        block[name] = {
+            k: math.inf if result.get(k) is None else float(result[k]) for k in keys if k in result
+        }
+    if block["steering"] != "ackermann":
+        block["limits"].pop("turn_radius_min_m", None)
+    return block
 
 
 # -- fitting ---------------------------------------------------------------------------------

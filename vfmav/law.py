@@ -157,11 +157,12 @@ def creep(
     if (
         gains.creep_speed_m_s <= 0.0
         or limits.can_pivot
+        or raw_v >= gains.creep_speed_m_s
         or abs(off) < CREEP_ANGLE_RAD
         or total < gains.k * CREEP_MIN_OFFSET_M
     ):
         return raw_v, raw_w, 0.0
-    v = max(raw_v, min(gains.creep_speed_m_s, limits.speed_max_m_s))
+    v = min(gains.creep_speed_m_s, limits.speed_max_m_s)
     turn = math.copysign(1.0, f_lat) if f_lat != 0.0 else (side or 1.0)
     if abs(off) >= BEHIND_RAD and side != 0.0:
         turn = side

@@ -180,6 +180,34 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 """Vehicle presets: the blocks a ``vehicle.preset`` fills in; what the mission gives wins."""
 
+# PX4 main SIH Ackermann rover (10045_sihsim_rover_ackermann) through the bearing form, by
+# vfmav identify (its estimate's noise as identified: the SIH's is smooth on straight legs)
+PRESETS["px4-rover-ackermann"] = {
+    "steering": "ackermann",
+    "limits": {
+        "speed_min_m_s": 0.0,
+        "speed_max_m_s": 3.0,  # RO_SPEED_LIM (identify: 3.07)
+        "yaw_rate_max_rad_s": math.pi,  # RO_YAW_RATE_LIM 180 deg/s
+        "accel_max_m_s2": 5.0,
+        "turn_radius_min_m": 0.888,  # (RA_WHEEL_BASE / tan(RA_MAX_STR_ANG): 0.556)
+        "lateral_accel_max_m_s2": 6.18,
+    },
+    "lags": {"speed_tau_s": 0.665, "yaw_rate_tau_s": 0.0401},
+    "inner_loop": {
+        "speed_integrator_s": 1.71,
+        "yaw_dead_time_s": 0.0388,
+        "yaw_accel_max_rad_s2": 3.03,
+        "yaw_gain": 0.871,
+        "yaw_initial_gain": 0.889,
+        "yaw_recover_s": 0.296,
+    },
+    "estimate": {
+        "heading_bias_rad": -0.0341,
+        "heading_noise_rad": 0.000136,
+        "position_noise_m": 0.0060,
+        "velocity_noise_m_s": 0.0050,
+    },
+}
 _GPS_NOISE = {  # a good RTK-less GPS and EKF (guesses: the SITLs' estimates are smooth)
     "heading_noise_rad": math.radians(0.2),
     "position_noise_m": 0.02,
