@@ -71,6 +71,8 @@ class Vehicle:
     model: str
     label: str
     missions: tuple[str, ...]
+    preset: str = "ideal"
+    """The built-in model of this vehicle (what ``vfmav tune`` tunes on)."""
     identify_args: tuple[str, ...] = ()
     """vfmav identify's steps for this vehicle: the yaw-rate steps at the missions' speed
     where the autopilot allows it (a steering loop's shortfall depends on the speed)."""
@@ -83,6 +85,7 @@ VEHICLES = (
         "rover",
         "ArduPilot 4.7-dev, --model rover (car)",
         ("rover_path_following", "rover_curve"),
+        "ardupilot-rover",
         ("--speed-low", "3", "--speed-high", "5"),
     ),
     Vehicle(
@@ -91,6 +94,7 @@ VEHICLES = (
         "rover-skid",
         "ArduPilot 4.7-dev, --model rover-skid",
         ("rover_path_following", "rover_curve"),
+        "ardupilot-rover-skid",
     ),
     Vehicle(
         "px4-sih",
@@ -98,6 +102,7 @@ VEHICLES = (
         "sihsim_rover_ackermann",
         "PX4 main, SIH Ackermann rover",
         ("rover_path_following_px4", "rover_path_following", "rover_curve"),
+        "px4-rover-ackermann",
     ),
 )
 
@@ -314,9 +319,40 @@ def cross_track_rows(
     }
 
 
-def fly_vfmav(v: Vehicle, name: str, method: str, b: Booted, out: Path, speedup: float) -> Row:
-    """``vfmav run`` as a user runs it; ``method``: vf, nlgl, or vf-yaw-rate (VF sent in the
-    yaw-rate form whatever the autopilot)."""
+def tune_copy(v: Vehicle, name: str, out: Path) -> tuple[Path, str]:
+    """``vfmav tune`` on the mission with the vehicle's preset (the built-in model of this
+    autopilot): the tuned copy to fly, and the gains chosen with their prediction."""
+    out.mkdir(parents=True, exist_ok=True)
+    vehicle = out / "vehicle.yaml"
+    vehicle.write_text(yaml.safe_dump({"vehicle": {"preset": v.preset}}))
+    tuned = out / f"{name}_tuned.yaml"
+    cmd = [
+        sys.executable, "-m", "vfmav.cli", "tune", str(ROOT / "configs" / f"{name}.yaml"),
+        "--vehicle", str(vehicle), "--write", str(tuned), "--json",
+        "--plot", str(out / f"{name}_tune.png"),
+    ]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    if r.returncode != 0:
+        raise RuntimeError(f"tune: {(r.stderr.strip().splitlines() or ['failed'])[-1]}")
+    (out / "tune.json").write_text(r.stdout)
+    got = json.loads(r.stdout)["chosen"]
+    return tuned, (
+        f"tuned on {v.preset}: k {got['k']:.3g}, c {got['c']:.3g}, leads {got['speed_lead_s']:g}"
+        f" / {got['yaw_lead_s']:g} s, predicted {got['peak_m']:.3f} / {got['rms_m']:.3f} m"
+    )
+
+
+def fly_vfmav(
+    v: Vehicle,
+    name: str,
+    method: str,
+    b: Booted,
+    out: Path,
+    speedup: float,
+    mission_file: Path | None = None,
+) -> Row:
+    """``vfmav run`` as a user runs it; ``method``: vf, nlgl, vf-yaw-rate (VF sent in the
+    yaw-rate form whatever the autopilot) or tuned (VF on ``mission_file``, tune's copy)."""
     law = "nlgl" if method == "nlgl" else "vf"
     extra = ["--setpoint-form", "yaw-rate"] if method == "vf-yaw-rate" else []
     sc = scenario_of(name)
@@ -326,7 +362,7 @@ def fly_vfmav(v: Vehicle, name: str, method: str, b: Booted, out: Path, speedup:
         "-m",
         "vfmav.cli",
         "run",
-        str(ROOT / "configs" / f"{name}.yaml"),
+        str(mission_file or ROOT / "configs" / f"{name}.yaml"),
         "--connect",
         b.vfmav_conn,
         "--set-mode",
@@ -344,10 +380,20 @@ def fly_vfmav(v: Vehicle, name: str, method: str, b: Booted, out: Path, speedup:
     timeout = sc.duration_s / speedup * 3 + 120
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     (out / "vfmav.log").write_text(r.stderr)
-    label = {"vf": "VF", "nlgl": "NLGL", "vf-yaw-rate": "VF, yaw-rate form"}[method]
+    label = {
+        "vf": "VF",
+        "nlgl": "NLGL",
+        "vf-yaw-rate": "VF, yaw-rate form",
+        "tuned": "VF, tuned by vfmav tune",
+    }[method]
     row = Row(v.key, name, label, exit_status=str(r.returncode))
     row.wall_s = time.monotonic() - t0
     row.warnings = sorted({w for w in LOUD if w in r.stderr})
+    return filled(row, r, name, out / f"{name}_{law}.csv")
+
+
+def filled(row: Row, r: subprocess.CompletedProcess[str], name: str, run_csv: Path) -> Row:
+    """The row from a vfmav run's JSON line (or its last error line) and its CSV."""
     last = r.stdout.strip().splitlines()
     if not last:
         row.note = (r.stderr.strip().splitlines() or ["no output"])[-1][:120]
@@ -357,7 +403,7 @@ def fly_vfmav(v: Vehicle, name: str, method: str, b: Booted, out: Path, speedup:
     row.settling_s = m["settling_time_s"]
     row.mean_speed_m_s = m["mean_speed_m_s"]
     row.saturated = m["saturated_fraction"]
-    with (out / f"{name}_{law}.csv").open() as f:
+    with run_csv.open() as f:
         rows = list(csv.DictReader(f))
     t = np.array([float(q["t_s"]) for q in rows])
     x = np.array([float(q["x_m"]) for q in rows])
@@ -489,24 +535,9 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     row.wall_s = time.monotonic() - t0
     row.exit_status = str(r.returncode)
     (out / "vfmav.log").write_text(r.stderr)
-    lines = r.stdout.strip().splitlines()
-    if not lines:
-        row.note = (r.stderr.strip().splitlines() or ["no output"])[-1][:120]
-        return row
-    m = json.loads(lines[-1])
-    row.final_m = m["final_tracking_error_m"]
-    row.settling_s = m["settling_time_s"]
-    row.mean_speed_m_s = m["mean_speed_m_s"]
-    row.saturated = m["saturated_fraction"]
-    csv_path = next(out.glob(f"{name}_*.csv"))
-    with csv_path.open() as f:
-        rows = list(csv.DictReader(f))
-    t = np.array([float(q["t_s"]) for q in rows])
-    x = np.array([float(q["x_m"]) for q in rows])
-    y = np.array([float(q["y_m"]) for q in rows])
-    for k, val in cross_track_rows(name, t, x, y).items():
-        setattr(row, k, val)
-    return row
+    if not r.stdout.strip():
+        return filled(row, r, name, out)
+    return filled(row, r, name, next(out.glob(f"{name}_*.csv")))
 
 
 def _mission_items(
@@ -792,6 +823,8 @@ def plan(v: Vehicle) -> list[tuple[str, str]]:
     for name in v.missions:
         out += [(name, "vf"), (name, "nlgl"), (name, "model")]
         if scenario_of(name).trajectory is None:
+            out.append((name, "tuned"))
+        if scenario_of(name).trajectory is None:
             out += [(name, "auto5"), (name, "auto20")]
     if v.autopilot == "px4":
         out.append((v.missions[0], "vf-yaw-rate"))
@@ -803,9 +836,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "out" / "real")
     p.add_argument("--speedup", type=float, default=5.0, help="the SITLs' speed-up")
     p.add_argument("--only", action="append", default=[], help="vehicle keys to fly")
+    p.add_argument("--missions", default="", help="comma-separated missions to fly (default: all)")
     p.add_argument(
         "--methods",
-        default="identify,vf,nlgl,model,auto5,auto20,vf-yaw-rate",
+        default="identify,vf,nlgl,model,tuned,auto5,auto20,vf-yaw-rate",
         help="comma-separated",
     )
     args = p.parse_args(argv)
@@ -815,7 +849,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             say(f"{var} not given: the {kind} runs are skipped")
     vehicles = [v for v in VEHICLES if roots[v.autopilot] and (not args.only or v.key in args.only)]
     methods = set(args.methods.split(","))
-    jobs = [(v, name, meth) for v in vehicles for name, meth in plan(v) if meth in methods]
+    missions = set(filter(None, args.missions.split(",")))
+    jobs = [
+        (v, name, meth)
+        for v in vehicles
+        for name, meth in plan(v)
+        if meth in methods and (not missions or name in missions or meth == "identify")
+    ]
     if not jobs:
         say("nothing to fly")
         return 0
@@ -852,8 +892,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     else:
                         cap = raise_speed_cap(v, name, m)
                         m.close()  # the TCP port is the user's now
-                        row = fly_vfmav(v, name, meth, b, run_dir, args.speedup)
-                        row.note = "; ".join(x for x in (cap, row.note) if x)
+                        tuned, how = tune_copy(v, name, run_dir) if meth == "tuned" else (None, "")
+                        row = fly_vfmav(v, name, meth, b, run_dir, args.speedup, tuned)
+                        row.note = "; ".join(x for x in (cap, how, row.note) if x)
             except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
                 label = f"AUTO, {meth[4:]} m waypoints" if meth.startswith("auto") else meth.upper()
                 row = Row(v.key, name, label, note=str(exc)[:120])

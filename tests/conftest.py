@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -28,3 +30,14 @@ def run(name: str, *overrides: str, law: str | None = None) -> sim.SimResult:
 
 def metrics(name: str, *overrides: str, law: str | None = None) -> dict[str, Any]:
     return run(name, *overrides, law=law).metrics
+
+
+def vfmav(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """The CLI as a user runs it (``python -m vfmav.cli``)."""
+    return subprocess.run(
+        [sys.executable, "-m", "vfmav.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )

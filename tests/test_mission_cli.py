@@ -4,26 +4,14 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from conftest import CONFIGS, config
+from conftest import CONFIGS, config, vfmav
 
 from vfmav import mission
 
 PAPER = ["paper_line", "paper_circle", "paper_curve", "paper_path_following", "paper_obstacle"]
-
-
-def vfmav(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "vfmav.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=300,
-    )
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)

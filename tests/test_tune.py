@@ -5,15 +5,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import yaml
-from conftest import config
+from conftest import config, vfmav
 
 from vfmav import guidance, mission, sim, tune
 from vfmav.reference import circle_path, waypoint_path
@@ -190,14 +188,6 @@ def test_choice_is_least_peak_then_rms_among_admissible() -> None:
 
 
 # -- the command line ----------------------------------------------------------------------
-def vfmav(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "vfmav.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=300,
-    )
 
 
 def short_mission(
