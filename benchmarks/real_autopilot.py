@@ -321,15 +321,20 @@ def cross_track_rows(
 
 def tune_copy(v: Vehicle, name: str, out: Path) -> tuple[Path, str]:
     """``vfmav tune`` on the mission with the vehicle's preset (the built-in model of this
-    autopilot): the tuned copy to fly, and the gains chosen with their prediction."""
+    autopilot), the speed lead held at the preset's speed lag (the tuning guide's rule: a
+    lead beyond the lag the model knows asks the real speed loop for more than it gives):
+    the tuned copy to fly, and the gains chosen with their prediction."""
     out.mkdir(parents=True, exist_ok=True)
+    lag = mission.from_dict(
+        {"reference": {"segments": [{"duration_s": 1}]}, "vehicle": {"preset": v.preset}}
+    ).vehicle.lags.speed_tau_s
     vehicle = out / "vehicle.yaml"
     vehicle.write_text(yaml.safe_dump({"vehicle": {"preset": v.preset}}))
     tuned = out / f"{name}_tuned.yaml"
     cmd = [
         sys.executable, "-m", "vfmav.cli", "tune", str(ROOT / "configs" / f"{name}.yaml"),
         "--vehicle", str(vehicle), "--write", str(tuned), "--json",
-        "--plot", str(out / f"{name}_tune.png"),
+        "--plot", str(out / f"{name}_tune.png"), "--speed-lead", f"{lag:g}",
     ]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
     if r.returncode != 0:

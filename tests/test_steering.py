@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
 from conftest import CONFIGS
+from sitl_harness import cli, sitl, world_file
 
 from vfmav import guidance, mission, sim
 from vfmav.law import Limits, ReferencePoint, VehicleState, VFGains, guide
@@ -132,3 +134,23 @@ def test_a_capped_skid_steer_follows_the_path_closer_at_the_speed_it_can_hold() 
     # THEN the feed-forward for the speed it has beats the one for the speed it has not
     assert held["max_cross_track_m"] < 0.6 * unheld["max_cross_track_m"]
     assert held["mean_speed_m_s"] == pytest.approx(3.0, abs=0.1)
+
+
+# -- a mission that takes a car for a unicycle -------------------------------------------------
+@pytest.mark.e2e
+def test_the_service_plans_with_the_car_the_autopilot_says_it_flies(tmp_path: Path) -> None:
+    # GIVEN a mission whose vehicle pivots (rover_curve as a unicycle: at rest, facing across
+    # its reference) flown on the SITL's car-like ArduPilot rover (WP_SPEED raised to the
+    # mission's 7 m/s, as make real raises it, to catch the reference up)
+    mission_file = tmp_path / "unicycle.yaml"
+    text = (CONFIGS / "rover_curve.yaml").read_text()
+    mission_file.write_text(text.replace("preset: ardupilot-rover", "steering: unicycle"))
+    world = world_file(tmp_path, "vehicle: {preset: ardupilot-rover, limits: {speed_max_m_s: 7}}\n")
+    with sitl("--world", str(world), "--lockstep") as s:
+        r = cli(
+            "run", str(mission_file), "--connect", s.tcp(), "--arm", "--set-mode", "--json",
+            "--set", "sim.duration_s=20",
+        )  # fmt: skip
+    # THEN it says so, and plans with the car's least radius
+    assert "planning with steering ackermann, least turn radius 0.907 m" in r.stderr
+    assert "TURN_RADIUS 0.907" in r.stderr

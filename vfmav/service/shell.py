@@ -50,6 +50,7 @@ from vfmav.service.core import (
     Setpoint,
     Timesync,
 )
+from vfmav.types import Limits
 
 log = logging.getLogger(__name__)
 mav = mc.mav
@@ -684,8 +685,14 @@ class GuidanceService:
                 ("yaw rate", "yaw_rate_max_rad_s", "rad/s"),
             )
         )
-        planned = replace(
-            mine, speed_max_m_s=speed_max, accel_max_m_s2=accel_max, yaw_rate_max_rad_s=yaw_max
+        planned = self._steering_from(
+            lim,
+            replace(
+                mine,
+                speed_max_m_s=speed_max,
+                accel_max_m_s2=accel_max,
+                yaw_rate_max_rad_s=yaw_max,
+            ),
         )
         if planned != mine:
             vehicle = replace(self.scenario.vehicle, limits=planned)
@@ -705,6 +712,30 @@ class GuidanceService:
                 if what == "trajectory"
                 else ": the vehicle will follow it slower",
             )
+
+    @staticmethod
+    def _steering_from(lim: AutopilotLimits, mine: Limits) -> Limits:
+        """A mission that takes the vehicle for one that pivots, on an autopilot that says it
+        steers like a car: plan with the car (its least radius, and its lateral limit where
+        the mission has none), loudly, so that the law creeps instead of asking for a turn
+        at rest."""
+        radius = lim.turn_radius_min_m
+        if lim.skid_steer is not False or not radius or mine.steering == "ackermann":
+            return mine
+        lateral = mine.lateral_accel_max_m_s2
+        if math.isinf(lateral) and lim.lateral_accel_max_m_s2 is not None:
+            lateral = lim.lateral_accel_max_m_s2
+        log.error(
+            "AUTOPILOT LIMIT: the mission's vehicle turns where it stands (vehicle.steering: "
+            "%s) but the autopilot steers like a car (%s): planning with steering ackermann, "
+            "least turn radius %.3g m",
+            mine.steering,
+            lim.sources.get("turn_radius_min_m", "?"),
+            radius,
+        )
+        return replace(
+            mine, steering="ackermann", turn_radius_min_m=radius, lateral_accel_max_m_s2=lateral
+        )
 
     @staticmethod
     def _plan_with(
@@ -729,7 +760,8 @@ class GuidanceService:
             )
         else:
             log.error(
-                "AUTOPILOT LIMIT: the mission allows a %s of %g %s (%s) but %s %s",
+                "AUTOPILOT LIMIT: the mission allows %s %s of %g %s (%s) but %s %s",
+                "an" if what[0] in "aeiou" else "a",
                 what,
                 mission,
                 unit,
