@@ -104,6 +104,18 @@ def bench_sim() -> dict[str, Any]:
     }
 
 
+def bench_tune() -> dict[str, Any]:
+    """``vfmav tune``'s batch on the rover mission (the default grid, each set flown
+    nominally and with the margin vehicle)."""
+    try:
+        from vfmav import tune
+    except ImportError:  # a baseline from before tune
+        return {}
+    scen = guidance.build(mission.load(ROOT / "configs" / "rover_path_following.yaml"))
+    result = tune.tune(scen)
+    return {"tune_rover_gain_sets_per_s": result.rate}
+
+
 BASELINE = "1ceb6c8"
 """The last commit before the small-computer work (sans-I/O core, streams from the mission,
 in-process lockstep): what "before" means in the table."""
@@ -117,13 +129,14 @@ GOALS: dict[str, tuple[str, float]] = {
     "eq20_vf_max_cross_track_m": ("<=", 0.1),
     "demo_eq20_vf_max_cross_track_m": ("<=", 0.3),
     "eq20_nlgl_over_vf": (">=", 100.0),
+    "tune_rover_gain_sets_per_s": (">=", 100.0),
     "demo_eq20_nlgl_over_vf": (">=", 100.0),
 }
 
 
 def figures() -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for part in (bench_law, bench_closest, bench_sim):
+    for part in (bench_law, bench_closest, bench_sim, bench_tune):
         out.update(part())
     extra = ROOT / "benchmarks" / "bench_mavlink.py"
     if extra.exists():

@@ -13,7 +13,7 @@ from conftest import CONFIGS
 from sitl_harness import cli, sitl, world_file
 
 from vfmav import guidance, mission, sim
-from vfmav.law import Limits, ReferencePoint, VehicleState, VFGains, guide
+from vfmav.law import CREEP_MAX_S, Limits, ReferencePoint, VehicleState, VFGains, guide
 from vfmav.model import Unicycle, UnicycleState
 
 CAR = Limits(0.0, 5.0, 2.09, 1.0, "ackermann", 0.9, 5.5)
@@ -154,3 +154,24 @@ def test_the_service_plans_with_the_car_the_autopilot_says_it_flies(tmp_path: Pa
     # THEN it says so, and plans with the car's least radius
     assert "planning with steering ackermann, least turn radius 0.907 m" in r.stderr
     assert "TURN_RADIUS 0.907" in r.stderr
+
+
+def test_a_creep_that_does_not_turn_the_vehicle_ends_in_a_stop() -> None:
+    # GIVEN rover_curve's car at rest facing away from its reference, and a vehicle that
+    # ignores the yaw rate (it creeps straight on: the state the law sees never turns)
+    sc = guidance.build(mission.load(CONFIGS / "rover_curve.yaml"))
+    g = guidance.Guidance(sc)
+    dt = sc.dt_s
+    x, speeds, stopped_at = sc.start.x_m, [], None
+    for n in range(round(14.0 / dt)):
+        state = VehicleState(x, 0.0, 0.0, speeds[-1] if speeds else 0.0)
+        cmd = g.step(n * dt, state).command
+        speeds.append(cmd.speed_m_s)
+        x += cmd.speed_m_s * dt
+        if stopped_at is None and cmd.extra.get("creep_stopped"):
+            stopped_at = n * dt
+    # THEN it creeps for CREEP_MAX_S, then is stopped (at the acceleration limit), and stays
+    # stopped while the law would creep
+    assert stopped_at is not None and stopped_at == pytest.approx(CREEP_MAX_S, abs=2 * dt)
+    assert speeds[-1] == 0.0
+    assert x - sc.start.x_m < 11.0  # bounded: about creep speed x CREEP_MAX_S

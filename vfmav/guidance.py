@@ -226,6 +226,11 @@ class Step:
     tracking_error_m: float
 
 
+def v_prev(previous_speed_m_s: float | None, state: law.VehicleState) -> float:
+    """The speed the acceleration limit starts from: the last command, or the measured."""
+    return state.speed_m_s if previous_speed_m_s is None else previous_speed_m_s
+
+
 class Guidance:
     """Runs the mission's law, one step per pose."""
 
@@ -241,6 +246,7 @@ class Guidance:
         self.previous_speed_m_s: float | None = None  # for the acceleration limit
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
         self.creep_side = 0.0  # the side the last creep turned to (law.creep)
+        self.creep_s = 0.0  # how long the vehicle has been creeping (law.CREEP_MAX_S)
         self.sent: collections.deque[tuple[float, float]] = collections.deque()
         """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
         self.slip_rad: float | None = None
@@ -251,6 +257,7 @@ class Guidance:
         self.previous_speed_m_s = None
         self.speed_state_m_s = None
         self.creep_side = 0.0
+        self.creep_s = 0.0
         self.sent.clear()
 
     def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
@@ -355,6 +362,9 @@ class Guidance:
             )
             self.speed_state_m_s = cmd.speed_state_m_s
             self.creep_side = cmd.creep_side
+            self.creep_s = self.creep_s + dt if cmd.creep_side else 0.0
+            if self.creep_s > law.CREEP_MAX_S:  # crept and did not turn: stop instead
+                cmd = law.stop(cmd, self.limits, v_prev(prev, state), dt)
         elif self.law == "nlgl":
             cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits, prev)
         else:

@@ -32,6 +32,7 @@ Vehicle limits are applied once, at the end, by :meth:`Limits.apply`, and report
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -135,6 +136,28 @@ CREEP_MIN_OFFSET_M = 0.5
 BEHIND_RAD = math.radians(150.0)
 """A force this far or more off the heading is behind the vehicle: its lateral part is noise,
 so a creeping vehicle keeps turning the way it turned before (no flipping between sides)."""
+
+
+CREEP_MAX_S = 10.0
+"""A vehicle still creeping after this long has not turned toward its force (a vehicle that
+ignores the yaw-rate channel, or a trap): it is stopped instead (:func:`stop`), until the
+force comes within :data:`CREEP_ANGLE_RAD` of its heading. At 1 m/s that bounds the creep to
+10 m; a car at its least radius turns round in about 3 s of it."""
+
+
+def stop(cmd: Command, limits: Limits, previous_speed_m_s: float, dt_s: float) -> Command:
+    """``cmd`` replaced by a stop (speed and yaw rate 0, through the limits), marked
+    ``extra["creep_stopped"]``."""
+    speed, yaw_rate, sat = limits.apply(0.0, 0.0, previous_speed_m_s, dt_s)
+    return dataclasses.replace(
+        cmd,
+        speed_m_s=speed,
+        yaw_rate_rad_s=yaw_rate,
+        raw_speed_m_s=0.0,
+        raw_yaw_rate_rad_s=0.0,
+        saturation=sat,
+        extra={**cmd.extra, "creep_stopped": 1.0},
+    )
 
 
 def creep(

@@ -66,6 +66,7 @@ from vfmav import mission as mission_mod
 from vfmav.guidance import Scenario, build
 from vfmav.law import (
     BEHIND_RAD,
+    CREEP_MAX_S,
     CREEP_ANGLE_RAD,
     CREEP_MIN_OFFSET_M,
     MIN_CENTRE_DISTANCE_M,
@@ -876,6 +877,7 @@ class _Batch:
         self.previous = np.zeros(size)
         self.speed_state = np.zeros(size)
         self.creep_side = np.zeros(size)
+        self.creep_s = np.zeros(size)
         self.slip = np.zeros(size)
         self.has_slip = np.zeros(size, dtype=bool)
         self.creeps = not self.paper and not self.lim.can_pivot and law.creep_speed_m_s > 0.0
@@ -1054,6 +1056,12 @@ class _Batch:
             raw_v, raw_w, self.creep_side = _creep(
                 raw_v, raw_w, f_fwd, f_lat, k, law, lim, self.creep_side
             )
+            # Guidance.step: a creep that has lasted CREEP_MAX_S is a stop
+            self.creep_s = np.where(self.creep_side != 0.0, self.creep_s + dt, 0.0)
+            gave_up = self.creep_s > CREEP_MAX_S
+            if gave_up.any():
+                raw_v = np.where(gave_up, 0.0, raw_v)
+                raw_w = np.where(gave_up, 0.0, raw_w)
         prev = speed if n == 0 else self.previous
         dv = lim.accel_max_m_s2 * dt
         cmd_v = np.minimum(np.maximum(raw_v, prev - dv), prev + dv) if math.isfinite(dv) else raw_v

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from vfmav.guidance import Guidance, Scenario, Step, reported_state
-from vfmav.law import VehicleState
+from vfmav.law import CREEP_MAX_S, VehicleState
 from vfmav.mavlink.autopilot import AutopilotLimits, Profile
 from vfmav.mavlink.telemetry import Pose, Telemetry
 from vfmav.mission import ServiceSpec
@@ -188,6 +188,7 @@ class ServiceCore:
         self.scenario = scenario
         self.limits = limits
         self.guidance = Guidance(scenario)
+        self.creep_stopped = False
         self.monitor = Monitor(self.svc.not_following_s, limits, yaw_lag_s)
 
     def enter(self, phase: Phase) -> None:
@@ -403,6 +404,19 @@ class ServiceCore:
         )
         step = self.guidance.step(t, state, points, dt)
         cmd = step.command
+        stopped = bool(cmd.extra.get("creep_stopped"))
+        if stopped != self.creep_stopped:
+            self.creep_stopped = stopped
+            if stopped:
+                self._say(
+                    logging.ERROR,
+                    f"CREEP STOPPED at t = {t:.1f} s: the vehicle cannot turn where it stands, "
+                    f"crept {CREEP_MAX_S:g} s without turning toward its reference (does it "
+                    "follow the yaw-rate channel? is the way blocked?): stopped until the "
+                    "reference is ahead of it",
+                )
+            else:
+                self._say(logging.WARNING, f"the reference is ahead again at t = {t:.1f} s")
         self.actions.append(Setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s, step, t, state))
         self.counters.setpoints += 1
         if self.monitor is not None:
