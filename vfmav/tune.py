@@ -66,8 +66,8 @@ from vfmav import mission as mission_mod
 from vfmav.guidance import Scenario, build
 from vfmav.law import (
     BEHIND_RAD,
-    CREEP_MAX_S,
     CREEP_ANGLE_RAD,
+    CREEP_MAX_S,
     CREEP_MIN_OFFSET_M,
     MIN_CENTRE_DISTANCE_M,
     MIN_REF_YAW_RATE_RAD_S,
