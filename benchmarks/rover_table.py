@@ -43,9 +43,10 @@ def fly(overrides: tuple[str, ...], law: str) -> dict[str, float]:
         for o in overrides:
             cmd += ["--set", o]
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
-        if r.returncode != 0:
+        # exit 4 (the run ended off track) is a result here, the rows' point
+        if r.returncode not in (0, 4) or not r.stdout.strip():
             raise SystemExit(f"rover_table: {' '.join(overrides)}: {r.stderr.strip()[-500:]}")
-        m = json.loads(r.stdout)
+        m = json.loads(r.stdout.strip().splitlines()[-1])
         with (Path(tmp) / f"rover_path_following_{law}.csv").open() as f:
             rows = [(float(x["t_s"]), float(x["speed_m_s"])) for x in csv.DictReader(f)]
     steady = [v for t, v in rows if 10.0 <= t <= 85.0]
