@@ -87,6 +87,8 @@ STREAM_GROUPS = {  # REQUEST_DATA_STREAM groups as ArduPilot maps them
     mav.MAV_DATA_STREAM_EXTRA3: ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"),
 }
 PARAM_REAL32 = mav.MAV_PARAM_TYPE_REAL32
+PROXIMITY_MAX_M = 200.0
+"""The range of ArduPilot's SITL proximity sensor (AP_Proximity_SITL): 0-200 m."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,9 @@ class VehicleConfig:
     system_id: int = 1
     autopilot: str = "ardupilot"
     """The personality: ``ardupilot`` or ``px4`` (:mod:`sitl.personality`)."""
+    proximity: str = "none"
+    """``ardupilot``: sectors as ArduPilot's proximity library reports them (see
+    :class:`vfmav.mission.SitlSpec`)."""
     loop_rate_hz: float = 0.0
     """ArduPilot's SCHED_LOOP_RATE: a message interval under 1.25 loop periods is denied, as
     ArduPilot's cap_message_interval does (50 Hz at a 50 Hz loop); 0 = any rate."""
@@ -137,6 +142,7 @@ class Autopilot:
         self.timed_out = False
         self.colliding = [False] * len(cfg.world.obstacles)
         self.collisions = 0
+        self.avoid_enable = 3.0  # ArduPilot Rover's AVOID_ENABLE default
         self.interval_us = {k: v for k, v in DEFAULT_INTERVAL_US.items()}
         for name, spec_rate in (("OBSTACLE_DISTANCE", cfg.scan.rate_hz),):
             self.interval_us[name] = round(1e6 / spec_rate)
@@ -144,6 +150,9 @@ class Autopilot:
             self.interval_us["DISTANCE_SENSOR"] = round(
                 1e6 / max(s.rate_hz for s in cfg.distance_sensors)
             )
+        if cfg.proximity == "ardupilot":  # SR0_EXTRA3's 1 Hz; no OBSTACLE_DISTANCE at all
+            self.interval_us["DISTANCE_SENSOR"] = 1_000_000
+            self.interval_us["OBSTACLE_DISTANCE"] = -1
         self.next_due = {k: 0 for k in self.interval_us}
         self._next_any = 0
         """The earliest time any stream is due (telemetry is checked every physics step)."""
@@ -300,6 +309,8 @@ class Autopilot:
         )
         for names in groups:
             for name in names:
+                if name == "OBSTACLE_DISTANCE" and self.cfg.proximity == "ardupilot":
+                    continue  # ArduPilot has no such stream
                 if not msg.start_stop or rate <= 0:
                     self.interval_us[name] = -1
                 else:
@@ -431,7 +442,9 @@ class Autopilot:
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         name = self._name(msg_id)
-        if name is None:
+        if name is None or (name == "OBSTACLE_DISTANCE" and self.cfg.proximity == "ardupilot"):
+            if name is not None:  # ArduPilot has no stream for it
+                self.statustext(mav.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
             return False
         loop = self.cfg.loop_rate_hz
         if self.persona.kind == "ardupilot" and loop > 0 and 0 < interval_us * 0.8 < 1e6 / loop:
@@ -471,6 +484,10 @@ class Autopilot:
             return {("servo1", False): 73.0, ("servo3", False): 74.0}.get(
                 (key, car), 26.0 if key == "servo1" else 70.0
             )
+        if key == "avoid_enable":
+            return self.avoid_enable
+        if key == "prx_type":
+            return 10.0 if self.cfg.proximity == "ardupilot" else 0.0
         if key == "steer_angle":
             return math.atan2(PX4_WHEEL_BASE_M, lim.turn_radius_min_m) if car else math.pi / 2
         return {
@@ -506,6 +523,8 @@ class Autopilot:
             lim = replace(lim, accel_max_m_s2=value if value > 0 else math.inf)
         elif key == "yaw_rate_max":
             lim = replace(lim, yaw_rate_max_rad_s=value if value > 0 else math.inf)
+        elif key == "avoid_enable":
+            self.avoid_enable = float(round(value))
         elif key == "lateral_accel":
             lim = replace(lim, lateral_accel_max_m_s2=value if value > 0 else math.inf)
         elif key == "speed_tau":
@@ -743,7 +762,35 @@ class Autopilot:
             ]
         raise KeyError(name)
 
+    def _proximity(self) -> list[Any]:
+        """ArduPilot's proximity sectors (AP_Proximity, sent by GCS_MAVLINK as
+        DISTANCE_SENSOR): ids 10-17 at orientations 0-7, each the nearest hit in its
+        45-degree sector, max_distance when nothing is there; id 19 upward, nothing above."""
+        s, out = self.state, []
+        top = mc.m_to_cm_u16(PROXIMITY_MAX_M)
+        for i in range(8):
+            bearing = mc.sensor_orientation_bearing_rad(i)
+            assert bearing is not None
+            r = sensors.cone_range(
+                self.cfg.world, s.x_m, s.y_m, s.heading_rad, bearing, math.pi / 4, PROXIMITY_MAX_M
+            )
+            cm = top if r is None else mc.m_to_cm_u16(r)
+            out.append(
+                self.m.distance_sensor_encode(
+                    self.time_boot_ms, 0, top, cm, mav.MAV_DISTANCE_SENSOR_UNKNOWN, 10 + i, i, 255
+                )
+            )
+        up = mav.MAV_SENSOR_ROTATION_PITCH_90
+        out.append(
+            self.m.distance_sensor_encode(
+                self.time_boot_ms, 0, top, top, mav.MAV_DISTANCE_SENSOR_UNKNOWN, 19, up, 255
+            )
+        )
+        return out
+
     def _distance_sensors(self) -> list[Any]:
+        if self.cfg.proximity == "ardupilot":
+            return self._proximity()
         s, out = self.state, []
         for i, spec in enumerate(self.cfg.distance_sensors):
             cm = sensors.distance_sensor_cm(spec, self.cfg.world, s.x_m, s.y_m, s.heading_rad)
@@ -822,4 +869,5 @@ def config_from(
         system_id=system_id,
         autopilot=autopilot,
         loop_rate_hz=s.loop_rate_hz,
+        proximity=s.proximity,
     )

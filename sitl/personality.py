@@ -126,6 +126,16 @@ class ArduPilotRover(Personality):
         ),
         "TURN_RADIUS": Param("least turn radius (m); 0: pivots", "turn_radius", read_only=True),
         "GUID_TIMEOUT": Param("stop after this long without a setpoint (s)", "guided_timeout"),
+        "AVOID_ENABLE": Param(
+            "Rover's own avoidance (bitmask: 1 fence, 2 proximity; ArduPilot's default 3); "
+            "the built-in SITL itself avoids nothing",
+            "avoid_enable",
+        ),
+        "PRX1_TYPE": Param(
+            "proximity sensor type: 10 = SITL (sitl.proximity: ardupilot), 0 = none",
+            "prx_type",
+            read_only=True,
+        ),
         **COMMON_PARAMS,
         # output functions as Rover's: ThrottleLeft 73 / ThrottleRight 74 on a skid-steered
         # one (and the unicycle, which pivots as one does), GroundSteering 26 / Throttle 70

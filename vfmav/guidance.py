@@ -17,7 +17,7 @@ from vfmav.baselines import NLGLParams, PurePursuitParams, nlgl, pure_pursuit
 from vfmav.geo import Home, to_ned
 from vfmav.mission import GuidanceSpec, Mission
 from vfmav.model import Estimate, InnerLoop, Lags, Unicycle, UnicycleState
-from vfmav.obstacle import AvoidanceParams
+from vfmav.obstacle import AvoidanceParams, Side
 from vfmav.reference import (
     ClosestPoint,
     Path,
@@ -247,6 +247,7 @@ class Guidance:
         self.speed_state_m_s: float | None = None  # the autopilot form's speed state
         self.creep_side = 0.0  # the side the last creep turned to (law.creep)
         self.creep_s = 0.0  # how long the vehicle has been creeping (law.CREEP_MAX_S)
+        self.obstacle_side: Side = "none"  # the side the last step passed an obstacle on
         self.sent: collections.deque[tuple[float, float]] = collections.deque()
         """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
         self.slip_rad: float | None = None
@@ -258,6 +259,7 @@ class Guidance:
         self.speed_state_m_s = None
         self.creep_side = 0.0
         self.creep_s = 0.0
+        self.obstacle_side = "none"
         self.sent.clear()
 
     def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
@@ -359,7 +361,9 @@ class Guidance:
                 prev,
                 self.speed_state_m_s,
                 self.creep_side,
+                self.obstacle_side,
             )
+            self.obstacle_side = cmd.obstacle.side if cmd.obstacle is not None else "none"
             self.speed_state_m_s = cmd.speed_state_m_s
             self.creep_side = cmd.creep_side
             self.creep_s = self.creep_s + dt if cmd.creep_side else 0.0

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from vfmav.geometry import arc
-from vfmav.obstacle import AvoidanceParams, repulsion
+from vfmav.obstacle import AvoidanceParams, Side, repulsion
 from vfmav.types import (
     NO_SATURATION,
     Command,
@@ -213,13 +213,16 @@ def guide(
     previous_speed_m_s: float | None = None,
     speed_state_m_s: float | None = None,
     creep_side: float = 0.0,
+    obstacle_side: Side = "none",
 ) -> Command:
     """One step of the law: forces, raw command, then limits (once).
 
     ``previous_speed_m_s`` is the last speed commanded, for the acceleration limit;
     ``speed_state_m_s`` the autopilot form's speed state from the last step (None: start
     from the measured speed); ``creep_side`` the side (+1 right, -1 left, 0 none) the last
-    step's creep turned to (:func:`creep`).
+    step's creep turned to (:func:`creep`); ``obstacle_side`` the side the last step passed
+    an obstacle on (:func:`vfmav.obstacle.repulsion` keeps it while neither side is smaller,
+    and at first sight takes the side the rest of the force points to).
     """
     psi = state.heading_rad
     fx, fy = math.cos(psi), math.sin(psi)
@@ -244,7 +247,8 @@ def guide(
     obstacle: ObstacleForce | None = None
     f_obs = 0.0
     if avoidance is not None and obstacle_points:
-        obstacle = repulsion(obstacle_points, avoidance)
+        prefer: Side = "right" if f_lat > 0.0 else "left" if f_lat < 0.0 else "none"
+        obstacle = repulsion(obstacle_points, avoidance, obstacle_side, prefer)
         f_obs = obstacle.lateral_force
 
     turn_time = dt_s if gains.form == "paper" else max(dt_s, gains.turn_time_s)

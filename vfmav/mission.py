@@ -388,6 +388,12 @@ class SitlSpec:
     guided_timeout_s: float = num(3.0, 0.0, 600.0, lo_open=True)
     physics_rate_hz: float = num(200.0, 10.0, 5000.0)
     seed: int = 0
+    proximity: Literal["none", "ardupilot"] = "none"
+    """``ardupilot``: the ArduPilot personality reports obstacles as its proximity library
+    does (PRX1_TYPE 10): eight 45-degree sectors as DISTANCE_SENSOR ids 10-17, orientations
+    0-7, 0-200 m, max_distance when a sector sees nothing, plus an upward one (id 19,
+    orientation 24), in the EXTRA3 group; no OBSTACLE_DISTANCE (denied, as ArduPilot has
+    none). ``distance_sensors`` and ``obstacle_distance`` are then unused."""
     loop_rate_hz: float = num(0.0, 0.0, 1000.0)
     """The ArduPilot personality's scheduler rate (SCHED_LOOP_RATE): a stream faster than it
     can keep is denied as ArduPilot denies it (0 = any rate)."""

@@ -13,6 +13,12 @@ on the side with the smaller angle of view:
   ``2 d_saf - d_or theta_or`` if positive;
 * otherwise pass on the LEFT, push ``2 d_saf + d_ol theta_ol`` if positive.
 
+An obstacle seen about as much on both sides (``|theta_or + theta_ol|`` below
+:data:`SIDE_HYSTERESIS_RAD`: a wall across the path, seen by sectors left and right of the
+nose) has no smaller side: it is passed on the side taken before while the obstacle stays in
+view (no flipping on a reading's noise), or, at first sight, on the ``prefer`` side (the
+guidance passes the side its reference is on). Beyond the hysteresis the paper's rule holds.
+
 ``Fo = k_o * push``, lateral only; in NED a right push is a positive lateral force (a positive
 yaw rate) and a left push a negative one. Only points with ``range <= R_d`` and
 ``|bearing| < pi/2`` (the front half-plane) count.
@@ -38,8 +44,20 @@ class AvoidanceParams:
     range_m: float = 200.0
 
 
-def repulsion(points: Sequence[tuple[float, float]], params: AvoidanceParams) -> ObstacleForce:
-    """Fo from the detected points (range_m, bearing_rad positive right)."""
+SIDE_HYSTERESIS_RAD = math.radians(10.0)
+"""Below this difference of the two angles of view neither side is the smaller (see the
+module text)."""
+Side = Literal["left", "right", "none"]
+
+
+def repulsion(
+    points: Sequence[tuple[float, float]],
+    params: AvoidanceParams,
+    previous: Side = "none",
+    prefer: Side = "none",
+) -> ObstacleForce:
+    """Fo from the detected points (range_m, bearing_rad positive right); ``previous`` the
+    side the last step passed on, ``prefer`` the side to take when neither is smaller."""
     half = math.pi / 2.0
     left: tuple[float, float] | None = None  # (d, theta) with the largest theta (leftmost)
     right: tuple[float, float] | None = None
@@ -57,9 +75,18 @@ def repulsion(points: Sequence[tuple[float, float]], params: AvoidanceParams) ->
         return ObstacleForce("none", 0.0, 0.0, math.inf, 0.0, 0.0)
     d_ol, th_ol = left
     d_or, th_or = right
-    if th_or + th_ol > 0.0:
+    asymmetry = th_or + th_ol
+    if abs(asymmetry) >= SIDE_HYSTERESIS_RAD:
+        go_right = asymmetry > 0.0
+    elif previous != "none":
+        go_right = previous == "right"
+    elif prefer != "none":
+        go_right = prefer == "right"
+    else:
+        go_right = asymmetry > 0.0
+    if go_right:
         push = 2.0 * params.d_saf_m - d_or * th_or
-        side: Literal["left", "right", "none"] = "right"
+        side: Side = "right"
         sign = 1.0
     else:
         push = 2.0 * params.d_saf_m + d_ol * th_ol

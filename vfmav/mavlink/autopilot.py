@@ -40,6 +40,9 @@ PX4_DEFAULT_YAW_P = 5.0
 ARDUPILOT_SKID_FUNCTIONS = (73, 74)
 """SERVOn_FUNCTION ThrottleLeft / ThrottleRight: ArduPilot Rover is skid-steered."""
 ARDUPILOT_SERVOS = tuple(f"SERVO{i}_FUNCTION" for i in range(1, 9))
+AVOID_ENABLE_BITS = 1 | 2 | 4
+"""AVOID_ENABLE's fence (1), proximity (2) and beacon-fence (4) bits: Rover's simple
+avoidance, which acts in GUIDED on speed and yaw-rate setpoints too."""
 CAR_STANDSTILL_M_S = 0.2
 """Below this measured speed a car is taken to stand still (no turn possible): velocity
 noise makes a standing car seem to creep, and PX4 zeroes an Ackermann rover's steering below
@@ -60,6 +63,9 @@ class AutopilotLimits:
     turn_radius_min_m: float | None = None
     skid_steer: bool | None = None
     yaw_p: float | None = None
+    own_avoidance: str | None = None
+    """The autopilot's own obstacle avoidance when it runs one in the guided mode (what its
+    parameters say, for messages); None when it has none, or it is off, or unknown."""
     sources: dict[str, str] = field(default_factory=dict)
 
     def yaw_rate_possible(self, speed_m_s: float) -> float:
@@ -109,6 +115,12 @@ def ardupilot_limits(values: dict[str, float]) -> AutopilotLimits:
         _note(src, "lateral_accel_max_m_s2", "ATC_TURN_MAX_G", g)
     if radius is not None:
         _note(src, "turn_radius_min_m", "TURN_RADIUS", radius)
+    avoid = values.get("AVOID_ENABLE")
+    own = None
+    if avoid is not None and round(avoid) & AVOID_ENABLE_BITS:
+        prx = values.get("PRX1_TYPE")
+        sensor = f", PRX1_TYPE {prx:g}" if prx is not None else ""
+        own = f"AVOID_ENABLE {avoid:g}{sensor}"
     servos = [values[n] for n in ARDUPILOT_SERVOS if n in values]
     skid = any(round(f) in ARDUPILOT_SKID_FUNCTIONS for f in servos) if servos else None
     if skid is not None:
@@ -120,6 +132,7 @@ def ardupilot_limits(values: dict[str, float]) -> AutopilotLimits:
         lateral_accel_max_m_s2=g * STANDARD_GRAVITY_M_S2 if g is not None else None,
         turn_radius_min_m=radius if radius is not None and radius >= 0.0 else None,
         skid_steer=skid,
+        own_avoidance=own,
         sources=src,
     )
 
@@ -240,6 +253,8 @@ ARDUPILOT = Profile(
         "ATC_TURN_MAX_G",
         "TURN_RADIUS",
         *ARDUPILOT_SERVOS,
+        "AVOID_ENABLE",
+        "PRX1_TYPE",
     ),
     setpoint_form="yaw-rate",
 )

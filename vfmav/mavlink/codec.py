@@ -391,13 +391,36 @@ def obstacle_distance_points(msg: Message) -> list[tuple[float, float]]:
     return out
 
 
-def distance_sensor_point(msg: Message) -> tuple[float, float] | None:
-    """DISTANCE_SENSOR -> (range_m, bearing_rad), or None if nothing seen or not horizontal."""
+SECTOR_FOV_RAD = math.radians(45.0)
+"""The field of view of a sensor that gives none (horizontal_fov 0): its orientation's
+45-degree sector, as ArduPilot's proximity sectors are."""
+NOTHING_SEEN_MARGIN_CM = 10
+"""A reading within this of max_distance is "nothing seen": ArduPilot sends a sector
+without a reading at max_distance (20000 cm) and 19990 cm when its search finds nothing."""
+SECTOR_POINTS = 5
+"""A reading is this many points spread across the sensor's field of view at its range: the
+obstacle may be anywhere in it."""
+
+
+def distance_sensor_points(msg: Message) -> list[tuple[float, float]] | None:
+    """DISTANCE_SENSOR -> points (range_m, bearing_rad) across its field of view; [] when the
+    sensor sees nothing in its sector (a reading at or within 10 cm of max_distance, or below
+    min_distance, or 0: it clears what that sector saw before), None when the sensor is not
+    horizontal (it says nothing about the ground plane)."""
     bearing = sensor_orientation_bearing_rad(int(msg.orientation))
-    d, lo, hi = int(msg.current_distance), int(msg.min_distance), int(msg.max_distance)
-    if bearing is None or d < lo or d > hi or d == 0:
+    if bearing is None:
         return None
-    return d / 100.0, bearing
+    d, lo, hi = int(msg.current_distance), int(msg.min_distance), int(msg.max_distance)
+    if d == 0 or d < lo or d >= hi - NOTHING_SEEN_MARGIN_CM:
+        return []
+    fov = float(getattr(msg, "horizontal_fov", 0.0) or 0.0)
+    if not (math.isfinite(fov) and fov > 0.0):
+        fov = SECTOR_FOV_RAD
+    r = d / 100.0
+    half = min(fov, math.pi) / 2.0
+    return [
+        (r, bearing - half + 2.0 * half * i / (SECTOR_POINTS - 1)) for i in range(SECTOR_POINTS)
+    ]
 
 
 def _setpoint_body(

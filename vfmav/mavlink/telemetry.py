@@ -148,11 +148,12 @@ class Telemetry:
             if kind == "GPS_GLOBAL_ORIGIN" or self.home is None:
                 self.home = Home(mc.e7_to_deg(lat), mc.e7_to_deg(lon), msg.altitude / 1000.0)
         elif kind == "DISTANCE_SENSOR":
-            pt = mc.distance_sensor_point(msg)
-            self._points[("ds", int(msg.id) * 64 + int(msg.orientation))] = (
-                mc.ms_to_s(msg.time_boot_ms),
-                [pt] if pt else [],
-            )
+            pts = mc.distance_sensor_points(msg)
+            if pts is not None:  # a sector that sees nothing clears what it saw
+                self._points[("ds", int(msg.id) * 64 + int(msg.orientation))] = (
+                    mc.ms_to_s(msg.time_boot_ms),
+                    pts,
+                )
         elif kind == "OBSTACLE_DISTANCE":
             try:
                 pts = mc.obstacle_distance_points(msg)

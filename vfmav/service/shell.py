@@ -66,6 +66,13 @@ KEEP_ROWS = 30_000
 under ``--out`` every row streams to the CSV as it comes."""
 POSE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE")
 SENSOR_STREAMS = ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE")
+STREAM_GROUP = {
+    "LOCAL_POSITION_NED": mav.MAV_DATA_STREAM_POSITION,
+    "ATTITUDE": mav.MAV_DATA_STREAM_EXTRA1,
+    "DISTANCE_SENSOR": mav.MAV_DATA_STREAM_EXTRA3,
+    "OBSTACLE_DISTANCE": mav.MAV_DATA_STREAM_EXTRA3,
+}
+"""The REQUEST_DATA_STREAM group each message asked for belongs to (as ArduPilot maps them)."""
 RATE_STEPS_HZ = (100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 5.0)
 """The telemetry rates tried, from the one asked down, when the autopilot denies a rate."""
 UPLINK_HOUSEKEEPING_HZ = {"HEARTBEAT": 1.0, "TIMESYNC": 1.0}
@@ -610,32 +617,51 @@ class GuidanceService:
         return 0.0
 
     async def _configure(self, initial: bool = True) -> None:
-        """Ask for the stream rates (and, the first time, the home for degree waypoints)."""
+        """Ask for the stream rates (and, the first time, the home for degree waypoints).
+
+        A message the autopilot refuses falls back to REQUEST_DATA_STREAM for its group
+        alone, and only when no message of that group was accepted (the group request would
+        override the accepted rates); otherwise it is said to be missing."""
         rate = self.pose_rate_hz
-        fallback = False
+        accepted: set[str] = set()
+        refused: list[str] = []
         if await self._pose_rate(rate):
             rate = self.pose_rate_hz
+            accepted.update(POSE_STREAMS)
         else:
-            fallback = True
+            refused.extend(POSE_STREAMS)
             log.warning("SET_MESSAGE_INTERVAL for the pose streams refused at every rate")
         for name in self.streams:
             if name in POSE_STREAMS:
                 continue
             result = await self._interval(name, rate)
-            if result != mav.MAV_RESULT_ACCEPTED:
-                fallback = True
+            if result == mav.MAV_RESULT_ACCEPTED:
+                accepted.add(name)
+            else:
+                refused.append(name)
                 log.warning("SET_MESSAGE_INTERVAL for %s refused (%d)", name, result)
-        if fallback:
-            log.warning("falling back to REQUEST_DATA_STREAM at %.0f Hz", rate)
-            groups = [mav.MAV_DATA_STREAM_POSITION, mav.MAV_DATA_STREAM_EXTRA1]
-            if self.scenario.avoidance:
-                groups.append(mav.MAV_DATA_STREAM_EXTRA3)
-            for stream in groups:
-                self._send(
-                    self.codec.mav.request_data_stream_encode(
-                        self.target[0], self.target[1], stream, round(rate), 1
-                    )
+        groups: dict[int, list[str]] = {}
+        for name in refused:
+            group = STREAM_GROUP[name]
+            shared = [m for m, g in STREAM_GROUP.items() if g == group and m in accepted]
+            if shared:
+                log.warning(
+                    "%s: not streamed by this autopilot (its group also holds %s, kept at the "
+                    "rate accepted)",
+                    name,
+                    ", ".join(shared),
                 )
+            else:
+                groups.setdefault(group, []).append(name)
+        for group, names in groups.items():
+            log.warning(
+                "falling back to REQUEST_DATA_STREAM at %.0f Hz for %s", rate, ", ".join(names)
+            )
+            self._send(
+                self.codec.mav.request_data_stream_encode(
+                    self.target[0], self.target[1], group, round(rate), 1
+                )
+            )
         if initial and self.mission.reference.waypoints_deg:
             await self._get_home()
 
@@ -662,6 +688,21 @@ class GuidanceService:
                 "setpoints as a velocity bearing: the yaw rate times %.3f s from the nose "
                 "(1 / RO_YAW_P + half a pose period)",
                 self.bearing_horizon_s,
+            )
+        if lim.own_avoidance and self.scenario.avoidance is not None:
+            log.warning(
+                "TWO AVOIDERS: the autopilot runs its own obstacle avoidance in %s (%s) and so "
+                "does vfmav (avoidance.enabled): both act on the vehicle. Set AVOID_ENABLE 0 "
+                "to leave avoidance to vfmav, or avoidance.enabled: false to leave it to the "
+                "autopilot; vfmav changes no parameter itself",
+                self._guided_name,
+                lim.own_avoidance,
+            )
+        elif lim.own_avoidance:
+            log.info(
+                "the autopilot's own obstacle avoidance is on (%s): it may slow or steer the "
+                "vehicle near fences and obstacles it senses",
+                lim.own_avoidance,
             )
         if lim.skid_steer is False and lim.turn_radius_min_m:
             log.info(
