@@ -1,4 +1,4 @@
-"""The command line: ``vfmav sim | run | demo | identify``. One parser, one error path:
+"""The command line: ``vfmav sim | run | demo | identify | tune``. One parser, one error path:
 a user's mistake is one line on stderr and exit status 2, never a traceback."""
 
 from __future__ import annotations
