@@ -433,16 +433,24 @@ def set_param(m: Any, name: str, value: float, timeout_s: float = 10.0) -> bool:
     return False
 
 
-def raise_speed_cap(v: Vehicle, name: str, m: Any, dry: bool = False) -> str:
-    """A trajectory must be caught up with: ArduPilot's WP_SPEED (its GUIDED speed cap) is
-    set to the mission's speed limit (rover_curve: 7 m/s against the default 5). Paths keep
-    the vehicle's own cap (the skid rover's 3 m/s is part of what is measured). ``dry``:
-    only say whether it would."""
+def trajectory_cap(v: Vehicle, name: str) -> float | None:
+    """A trajectory must be caught up with: on ArduPilot the harness sets WP_SPEED (its
+    GUIDED speed cap) to the mission's speed limit (rover_curve: 7 m/s against the default
+    5); None for paths, which keep the vehicle's own cap (the skid rover's 3 m/s is part of
+    what is measured), and for PX4."""
     sc = scenario_of(name)
     cap = sc.vehicle.limits.speed_max_m_s
     if v.autopilot != "ardupilot" or sc.trajectory is None or not math.isfinite(cap):
+        return None
+    return float(cap)
+
+
+def raise_speed_cap(v: Vehicle, name: str, m: Any) -> str:
+    """Set :func:`trajectory_cap` on the autopilot; what was set, for the row's note."""
+    cap = trajectory_cap(v, name)
+    if cap is None:
         return ""
-    if not dry and not set_param(m, "WP_SPEED", cap):
+    if not set_param(m, "WP_SPEED", cap):
         raise RuntimeError(f"WP_SPEED {cap:g} was not accepted")
     return f"WP_SPEED {cap:g}"
 
@@ -523,7 +531,7 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     given = data.get("vehicle", {})
     block["start"] = given.get("start", {})
     cap = given.get("limits", {}).get("speed_max_m_s")
-    if cap is not None and raise_speed_cap(v, name, None, dry=True):
+    if cap is not None and trajectory_cap(v, name) is not None:
         block["limits"]["speed_max_m_s"] = float(cap)  # make real raised the autopilot's cap
     elif cap is not None:
         block["limits"]["speed_max_m_s"] = min(float(cap), block["limits"]["speed_max_m_s"])

@@ -87,6 +87,11 @@ STREAM_GROUPS = {  # REQUEST_DATA_STREAM groups as ArduPilot maps them
     mav.MAV_DATA_STREAM_EXTRA3: ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"),
 }
 PARAM_REAL32 = mav.MAV_PARAM_TYPE_REAL32
+SERVO_FUNCTIONS = {
+    "car": {"servo1": 26.0, "servo3": 70.0},  # GroundSteering, Throttle
+    "skid": {"servo1": 73.0, "servo3": 74.0},  # ThrottleLeft, ThrottleRight (and a unicycle)
+}
+"""SERVO1/3_FUNCTION as ArduPilot Rover sets them for each steering."""
 PROXIMITY_MAX_M = 200.0
 """The range of ArduPilot's SITL proximity sensor (AP_Proximity_SITL): 0-200 m."""
 
@@ -481,9 +486,7 @@ class Autopilot:
         lim, lags, n = self.vehicle.limits, self.vehicle.lags, self.noise
         car = lim.steering == "ackermann"
         if key.startswith("servo"):  # Rover's output functions for the steering
-            return {("servo1", False): 73.0, ("servo3", False): 74.0}.get(
-                (key, car), 26.0 if key == "servo1" else 70.0
-            )
+            return SERVO_FUNCTIONS["car" if car else "skid"][key]
         if key == "avoid_enable":
             return self.avoid_enable
         if key == "prx_type":
