@@ -165,7 +165,6 @@ def creep(
     raw_w: float,
     f_fwd: float,
     f_lat: float,
-    total: float,
     gains: VFGains,
     limits: Limits,
     side: float,
@@ -182,7 +181,7 @@ def creep(
         or limits.can_pivot
         or raw_v >= gains.creep_speed_m_s
         or abs(off) < CREEP_ANGLE_RAD
-        or total < gains.k * CREEP_MIN_OFFSET_M
+        or math.hypot(f_fwd, f_lat) < gains.k * CREEP_MIN_OFFSET_M
     ):
         return raw_v, raw_w, 0.0
     v = min(gains.creep_speed_m_s, limits.speed_max_m_s)
@@ -267,10 +266,7 @@ def guide(
     raw_w = (-1.0 if backwards else 1.0) * (f_lat + f_obs) / divisor
     side = 0.0
     if gains.form != "paper" and not limits.can_pivot:
-        total = math.hypot(f_fwd, f_lat + f_obs)
-        raw_v, raw_w, side = creep(
-            raw_v, raw_w, f_fwd, f_lat + f_obs, total, gains, limits, creep_side
-        )
+        raw_v, raw_w, side = creep(raw_v, raw_w, f_fwd, f_lat + f_obs, gains, limits, creep_side)
     prev = v if previous_speed_m_s is None else previous_speed_m_s
     speed, yaw_rate, sat = limits.apply(raw_v, raw_w, prev, dt_s)
     return Command(
