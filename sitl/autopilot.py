@@ -32,7 +32,7 @@ from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
 from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
 from vfmav.model import Estimate, Unicycle, UnicycleState, measure
-from vfmav.world import World
+from vfmav.world import World, obstacles_from
 
 log = logging.getLogger(__name__)
 mav = mc.mav
@@ -848,7 +848,7 @@ def config_from(
     autopilot: str = "ardupilot",
 ) -> VehicleConfig:
     """A :class:`VehicleConfig` from a mission (its vehicle, obstacles and ``sitl`` block)."""
-    from vfmav.guidance import build_estimate, build_vehicle, build_world, mission_home
+    from vfmav.guidance import build_estimate, build_vehicle, mission_home
 
     v = mission.vehicle
     s = mission.sitl
@@ -861,7 +861,7 @@ def config_from(
     return VehicleConfig(
         vehicle=build_vehicle(mission),
         start=start,
-        world=build_world(mission),
+        world=World(obstacles_from(mission.obstacles)),
         home=home or mission_home(mission),
         distance_sensors=s.distance_sensors,
         scan=s.obstacle_distance,

@@ -443,6 +443,30 @@ ROWS = [
         "at least three vertices",
     ),
     Bad(
+        "inclusion_two_vertices",
+        BASE + "obstacles: [{inclusion: {vertices_m: [[-5, -5], [5, 5]]}}]\n",
+        "obstacles[0].inclusion.vertices_m",
+        "at least three vertices",
+    ),
+    Bad(
+        "inclusion_on_a_line",
+        BASE + "obstacles: [{inclusion: {vertices_m: [[-5, -5], [0, 0], [5, 5]]}}]\n",
+        "obstacles[0].inclusion.vertices_m",
+        "enclose no area",
+    ),
+    Bad(
+        "inclusion_and_circle",
+        BASE + "obstacles: [{circle: {radius_m: 1}, inclusion: {vertices_m: " + TRIANGLE + "}}]\n",
+        "obstacles[0]",
+        "exactly one of circle or polygon (exclusion) or inclusion (got circle and inclusion)",
+    ),
+    Bad(
+        "inclusion_start_outside",
+        BASE + "obstacles: [{inclusion: {vertices_m: [[10, -5], [20, -5], [20, 5], [10, 5]]}}]\n",
+        "obstacles[0].inclusion.vertices_m",
+        "the vehicle starts outside this inclusion fence",
+    ),
+    Bad(
         "obstacle_radius_zero",
         BASE + "obstacles: [{circle: {radius_m: 0}}]\n",
         "obstacles[0].circle.radius_m",

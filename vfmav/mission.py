@@ -21,6 +21,7 @@ from typing import Any, Literal
 import yaml
 
 from vfmav import expr
+from vfmav.world import Polygon
 
 
 class MissionError(ValueError):
@@ -329,10 +330,12 @@ class PolygonSpec:
 
 @dataclass(frozen=True)
 class ObstacleSpec:
-    """Exactly one of ``circle`` or ``polygon``."""
+    """Exactly one of ``circle``, ``polygon`` (both exclusion: their inside is taken) or
+    ``inclusion`` (an inclusion fence: its inside is the free space, its outside taken)."""
 
     circle: CircleSpec | None = None
     polygon: PolygonSpec | None = None
+    inclusion: PolygonSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -452,6 +455,19 @@ class Mission:
     sitl: SitlSpec = SitlSpec()
     service: ServiceSpec = ServiceSpec()
     source: str = field(default="<mission>", metadata={"internal": True})
+
+
+def _check_polygon(loader: _Loader, where: str, vertices: Sequence[Sequence[float]]) -> None:
+    """At least three vertices enclosing some area."""
+    if len(vertices) < 3:
+        raise loader.fail(where, "a polygon needs at least three vertices")
+    area = 0.5 * sum(
+        vertices[i][0] * vertices[(i + 1) % len(vertices)][1]
+        - vertices[(i + 1) % len(vertices)][0] * vertices[i][1]
+        for i in range(len(vertices))
+    )
+    if abs(area) < 1e-9:
+        raise loader.fail(where, "the vertices enclose no area (all on one line)")
 
 
 # -- the loader ----------------------------------------------------------------------------
@@ -765,11 +781,25 @@ def _check(m: Mission, loader: _Loader) -> None:
             "avoidance.scanner.beams", f"must be 1..10000 (got {m.avoidance.scanner.beams})"
         )
     for i, ob in enumerate(m.obstacles):
-        if (ob.circle is None) == (ob.polygon is None):
-            raise loader.fail(f"obstacles[{i}]", "give exactly one of circle or polygon")
-        if ob.polygon is not None and len(ob.polygon.vertices_m) < 3:
+        kinds = [k for k in ("circle", "polygon", "inclusion") if getattr(ob, k) is not None]
+        if len(kinds) != 1:
             raise loader.fail(
-                f"obstacles[{i}].polygon.vertices_m", "a polygon needs at least three vertices"
+                f"obstacles[{i}]",
+                "give exactly one of circle or polygon (exclusion) or inclusion"
+                + (f" (got {' and '.join(kinds)})" if kinds else ""),
+            )
+        for kind in ("polygon", "inclusion"):
+            poly = getattr(ob, kind)
+            if poly is not None:
+                _check_polygon(loader, f"obstacles[{i}].{kind}.vertices_m", poly.vertices_m)
+    s0 = m.vehicle.start
+    for i, ob in enumerate(m.obstacles):
+        if ob.inclusion is not None and not Polygon(ob.inclusion.vertices_m).contains(
+            s0.x_m, s0.y_m
+        ):
+            raise loader.fail(
+                f"obstacles[{i}].inclusion.vertices_m",
+                f"the vehicle starts outside this inclusion fence (at {s0.x_m:g}, {s0.y_m:g} m)",
             )
     for i, ds in enumerate(m.sitl.distance_sensors):
         if not 0 <= ds.orientation <= 7:

@@ -1,6 +1,8 @@
 """The world model shared by ``vfmav sim`` and the SITL: obstacles, ray casts, a 2-D scanner.
 
-Obstacles are circles and simple polygons in the NED plane. :class:`Scanner` models a planar
+Obstacles are circles and simple polygons in the NED plane (the space inside them is taken),
+and inclusion fences: a polygon whose inside is the free space and whose outside is taken, as
+an autopilot's inclusion fence is. :class:`Scanner` models a planar
 laser: ``beams`` rays spread evenly over ``fov_rad`` centred on the nose, each returning the
 first hit within ``range_m``. Its points are ``(range_m, bearing_rad)``, bearing positive to
 the right (see :mod:`vfmav`), which is the paper's point set ``Po`` in the project's
@@ -10,8 +12,9 @@ convention. Pure: no clock, no I/O.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -78,6 +81,11 @@ class Polygon:
     def ray_cast(self, ox: float, oy: float, dx: FloatArray, dy: FloatArray) -> FloatArray:
         if self.contains(ox, oy):
             return np.zeros(dx.shape)
+        return self.edge_hits(ox, oy, dx, dy)
+
+    def edge_hits(self, ox: float, oy: float, dx: FloatArray, dy: FloatArray) -> FloatArray:
+        """Distance along each unit direction to the first edge crossed (inf if none),
+        wherever the origin is."""
         ax, ay, ex, ey = self._edges()
         # solve o + t d = a + s e for every ray (rows) and edge (columns)
         ddx, ddy = dx[:, None], dy[:, None]
@@ -91,7 +99,29 @@ class Polygon:
         return hits
 
 
-Obstacle = Circle | Polygon
+@dataclass(frozen=True)
+class Inclusion:
+    """An inclusion fence: the polygon's inside is free, everything outside it is taken."""
+
+    polygon: Polygon
+
+    @property
+    def vertices(self) -> tuple[tuple[float, float], ...]:
+        return self.polygon.vertices
+
+    def distance(self, x: float, y: float) -> float:
+        """Signed distance to the fence (positive inside, negative outside)."""
+        return -self.polygon.distance(x, y)
+
+    def ray_cast(self, ox: float, oy: float, dx: FloatArray, dy: FloatArray) -> FloatArray:
+        """From inside, the distance to the fence along each direction; from outside, 0
+        (the origin is in the taken space already)."""
+        if not self.polygon.contains(ox, oy):
+            return np.zeros(dx.shape)
+        return self.polygon.edge_hits(ox, oy, dx, dy)
+
+
+Obstacle = Circle | Polygon | Inclusion
 
 
 @dataclass(frozen=True)
@@ -99,7 +129,8 @@ class World:
     obstacles: tuple[Obstacle, ...] = ()
 
     def clearance(self, x: float, y: float) -> float:
-        """Least signed distance to any obstacle boundary (inf without obstacles)."""
+        """Least signed distance to any obstacle boundary, negative in taken space (inside
+        an obstacle, outside an inclusion fence); inf without obstacles."""
         return min((o.distance(x, y) for o in self.obstacles), default=math.inf)
 
     def ray_cast(
@@ -144,3 +175,17 @@ class Scanner:
 
 def polygon_from(points: Sequence[Sequence[float]]) -> Polygon:
     return Polygon(tuple((float(p[0]), float(p[1])) for p in points))
+
+
+def obstacles_from(specs: Iterable[Any]) -> tuple[Obstacle, ...]:
+    """The world's obstacles from a mission's ``obstacles`` entries (each with one of
+    ``circle``, ``polygon`` or ``inclusion`` set, as :class:`vfmav.mission.ObstacleSpec`)."""
+    out: list[Obstacle] = []
+    for o in specs:
+        if o.circle is not None:
+            out.append(Circle(o.circle.centre_m[0], o.circle.centre_m[1], o.circle.radius_m))
+        elif o.polygon is not None:
+            out.append(polygon_from(o.polygon.vertices_m))
+        elif o.inclusion is not None:
+            out.append(Inclusion(polygon_from(o.inclusion.vertices_m)))
+    return tuple(out)
