@@ -92,8 +92,7 @@ SERVO_FUNCTIONS = {
     "skid": {"servo1": 73.0, "servo3": 74.0},  # ThrottleLeft, ThrottleRight (and a unicycle)
 }
 """SERVO1/3_FUNCTION as ArduPilot Rover sets them for each steering."""
-PROXIMITY_MAX_M = 200.0
-"""The range of ArduPilot's SITL proximity sensor (AP_Proximity_SITL): 0-200 m."""
+PROXIMITY_MAX_M = sensors.PROXIMITY_MAX_M
 
 
 @dataclass(frozen=True)
@@ -767,20 +766,25 @@ class Autopilot:
 
     def _proximity(self) -> list[Any]:
         """ArduPilot's proximity sectors (AP_Proximity, sent by GCS_MAVLINK as
-        DISTANCE_SENSOR): ids 10-17 at orientations 0-7, each the nearest hit in its
-        45-degree sector, max_distance when nothing is there; id 19 upward, nothing above."""
+        DISTANCE_SENSOR): ids 10-17 at orientations 0-7, each the sector's reading as
+        :func:`sensors.proximity_sectors` makes it (AP_Proximity_SITL's fence search when the
+        world has an inclusion fence), max_distance without a reading; id 19 upward, nothing
+        above."""
         s, out = self.state, []
         top = mc.m_to_cm_u16(PROXIMITY_MAX_M)
-        for i in range(8):
-            bearing = mc.sensor_orientation_bearing_rad(i)
-            assert bearing is not None
-            r = sensors.cone_range(
-                self.cfg.world, s.x_m, s.y_m, s.heading_rad, bearing, math.pi / 4, PROXIMITY_MAX_M
-            )
-            cm = top if r is None else mc.m_to_cm_u16(r)
+        for i, r in enumerate(
+            sensors.proximity_sectors(self.cfg.world, s.x_m, s.y_m, s.heading_rad)
+        ):
             out.append(
                 self.m.distance_sensor_encode(
-                    self.time_boot_ms, 0, top, cm, mav.MAV_DISTANCE_SENSOR_UNKNOWN, 10 + i, i, 255
+                    self.time_boot_ms,
+                    0,
+                    top,
+                    sensors.proximity_cm(r),
+                    mav.MAV_DISTANCE_SENSOR_UNKNOWN,
+                    10 + i,
+                    i,
+                    255,
                 )
             )
         up = mav.MAV_SENSOR_ROTATION_PITCH_90

@@ -14,10 +14,14 @@ import numpy as np
 
 from vfmav.mavlink import codec as mc
 from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
-from vfmav.world import FloatArray, World
+from vfmav.world import FloatArray, Inclusion, World
 
 RAYS_PER_DEG = 1.0
 RAYS_PER_BIN = 3
+PROXIMITY_MAX_M = 200.0
+"""The range of ArduPilot's SITL proximity sensor (AP_Proximity_SITL): 0-200 m."""
+PROXIMITY_ACCURACY_M = 0.1
+"""Where AP_Proximity_SITL's bisection stops: the bracket is at most this wide."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,52 @@ def cone_range(
     angles = heading_rad + bearing_rad + np.linspace(-fov_rad / 2, fov_rad / 2, n)
     r = float(np.min(world.ray_cast(x, y, angles, max_m)))
     return r if math.isfinite(r) else None
+
+
+def fence_search(world: World, x: float, y: float, angle_rad: float) -> float:
+    """AP_Proximity_SITL::get_distance_to_fence along the world-frame ``angle_rad``: a
+    bisection over 0-200 m of "is this point breached" (outside the inclusion fence or inside
+    an exclusion zone: :meth:`World.clearance` below 0), kept on the near half when the
+    midpoint is breached, the far half when not, until the bracket is 0.1 m wide; the near
+    end is the reading. It finds a boundary the ray crosses once: an exclusion zone is found
+    only when a midpoint falls in it (so usually when the fence is just behind it), nothing
+    found reads 199.9 m, and outside the fence every ray reads 0."""
+    dx, dy = math.cos(angle_rad), math.sin(angle_rad)
+    lo, hi = 0.0, PROXIMITY_MAX_M
+    while hi - lo > PROXIMITY_ACCURACY_M:
+        mid = (lo + hi) * 0.5
+        if world.clearance(x + mid * dx, y + mid * dy) < 0.0:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+def has_fence(world: World) -> bool:
+    """Whether the world has an inclusion fence (AP_Proximity_SITL reads nothing without)."""
+    return any(isinstance(o, Inclusion) for o in world.obstacles)
+
+
+def proximity_sectors(world: World, x: float, y: float, heading_rad: float) -> list[float | None]:
+    """ArduPilot's proximity sectors 0-7 (45 degrees apart clockwise from the nose), in m:
+    with an inclusion fence, one :func:`fence_search` ray each at heading + 45 degrees times
+    the sector, as AP_Proximity_SITL; without one (where the real SITL sensor has no data),
+    the nearest hit within each 45-degree sector, as ArduPilot reports a 360-degree lidar
+    through the same library, None where nothing is within 200 m."""
+    if has_fence(world):
+        return [fence_search(world, x, y, heading_rad + i * math.pi / 4) for i in range(8)]
+    return [
+        cone_range(world, x, y, heading_rad, i * math.pi / 4, math.pi / 4, PROXIMITY_MAX_M)
+        for i in range(8)
+    ]
+
+
+def proximity_cm(range_m: float | None) -> int:
+    """A sector's DISTANCE_SENSOR.current_distance: truncated to cm as GCS_MAVLINK does,
+    max_distance (20000) for a sector without a reading."""
+    if range_m is None:
+        return mc.m_to_cm_u16(PROXIMITY_MAX_M)
+    return max(0, min(mc.UINT16_MAX - 1, int(range_m * 100.0)))
 
 
 def distance_sensor_cm(
