@@ -13,6 +13,17 @@ SITL. It prints one table, and writes under ``--out`` (default out/real) each ru
 plot and .tlog, the table (table.md, table.json) and a cross-track figure per vehicle and
 mission. Every process it starts is stopped at the end, on an error and on Ctrl-C.
 
+On ArduPilot ``--model rover`` it also flies obstacle layouts (configs/real_fence_*.yaml)
+with the SITL's proximity sensor (PRX1_TYPE 10, AVOID_ENABLE 0 so that only vfmav avoids,
+both in the defaults the SITL starts with): the harness uploads the mission's obstacles as
+the fence (mission_type FENCE) placed as ``service.anchor=start`` places the mission, reads
+the fence back, checks that the eight sectors report what the built-in SITL's model of that
+sensor predicts from the start, and flies VF with avoidance on and off; ``model`` flies the
+same mission in the built-in SITL, whose ``sitl.proximity: ardupilot`` searches the fence
+the same way. Their rows add the least clearance to the exclusion zones and to the fence,
+the entries into either, and the time from passing the zones until back within 0.5 m of
+the path for good.
+
 Cross-track is measured the same way for every method: the distance of each reported
 position (the autopilot's own estimate, as the companion receives it) to the mission's path
 polyline, in the mission frame anchored at the vehicle's pose at the start.
@@ -32,7 +43,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,9 +56,11 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from sitl.sensors import fence_search  # noqa: E402
 from vfmav import guidance, mission  # noqa: E402
-from vfmav.geo import Home, from_ned  # noqa: E402
+from vfmav.geo import Home, from_ned, to_ned  # noqa: E402
 from vfmav.identify import vehicle_block  # noqa: E402
+from vfmav.world import Circle, Inclusion, Obstacle, Polygon, World, obstacles_from  # noqa: E402
 
 mav = mavutil.mavlink
 HOME = "-35.363261,149.165230,584,0"
@@ -61,7 +74,13 @@ LOUD = (
     "POSE STALE",
     "LOOP DELAY",
     "AUTOPILOT RESTARTED",
+    "BLOCKED",
+    "TWO AVOIDERS",
 )
+BACK_ON_PATH_M = 0.5
+"""An obstacle run is back on its path once within this of it for the rest of the run."""
+FENCE_PARAMS = {"PRX1_TYPE": 10.0, "AVOID_ENABLE": 0.0}
+"""The obstacle runs' defaults: ArduPilot's SITL proximity sensor, and its own avoidance off."""
 
 
 @dataclass(frozen=True)
@@ -76,6 +95,8 @@ class Vehicle:
     identify_args: tuple[str, ...] = ()
     """vfmav identify's steps for this vehicle: the yaw-rate steps at the missions' speed
     where the autopilot allows it (a steering loop's shortfall depends on the speed)."""
+    obstacle_missions: tuple[str, ...] = ()
+    """Layouts flown with the autopilot's proximity sensor and the obstacles as its fence."""
 
 
 VEHICLES = (
@@ -87,6 +108,7 @@ VEHICLES = (
         ("rover_path_following", "rover_curve"),
         "ardupilot-rover",
         ("--speed-low", "3", "--speed-high", "5"),
+        ("real_fence_wall", "real_fence_pass"),
     ),
     Vehicle(
         "ap-rover-skid",
@@ -121,6 +143,16 @@ class Row:
     mean_speed_m_s: float | None = None
     saturated: float | None = None
     warnings: list[str] = field(default_factory=list)
+    zone_clearance_m: float | None = None
+    """Least clearance to the exclusion zones (obstacle runs)."""
+    fence_clearance_m: float | None = None
+    """Least clearance to the inclusion fence (obstacle runs)."""
+    entries: int | None = None
+    """Times the vehicle entered taken space (a zone, or beyond the fence)."""
+    back_on_path_s: float | None = None
+    """From passing the last zone to back within BACK_ON_PATH_M of the path for good."""
+    stall_s: float | None = None
+    """Time commanded (near) zero speed with a yaw rate of 0.5 rad/s or more."""
     exit_status: str = "-"
     wall_s: float = 0.0
     note: str = ""
@@ -184,9 +216,12 @@ class Booted:
     scratch: Path
 
 
-def start_sitl(v: Vehicle, root: Path, scratch: Path, speedup: float) -> Booted:
+def start_sitl(
+    v: Vehicle, root: Path, scratch: Path, speedup: float, proximity: bool = False
+) -> Booted:
     if v.autopilot == "ardupilot":
-        (scratch / "extra.parm").write_text("LOG_DISARMED 1\n")  # see REAL-SITL.md
+        extra = {"LOG_DISARMED": 1.0, **(FENCE_PARAMS if proximity else {})}  # see REAL-SITL.md
+        (scratch / "extra.parm").write_text("".join(f"{k} {x:g}\n" for k, x in extra.items()))
         parms = ["Tools/autotest/default_params/rover.parm"]
         if v.model == "rover-skid":
             parms.append("Tools/autotest/default_params/rover-skid.parm")
@@ -253,9 +288,12 @@ EKF_READY = 0x01 | 0x02 | 0x10
 """EKF_STATUS_REPORT flags: attitude, horizontal velocity, absolute horizontal position."""
 
 
-def wait_until_armable(m: Any, autopilot: str, started: float) -> None:
-    """Wait for the estimator (ArduPilot: EKF_STATUS_REPORT and a 3D fix), then arm (and
-    disarm at once) as soon as the autopilot allows it."""
+def wait_until_armable(
+    m: Any, autopilot: str, started: float, prepare: Callable[[Any], None] | None = None
+) -> None:
+    """Wait for the estimator (ArduPilot: EKF_STATUS_REPORT and a 3D fix), call ``prepare``
+    (the fence must be there before ArduPilot's proximity pre-arm check passes), then arm
+    (and disarm at once) as soon as the autopilot allows it."""
     last_text = ""
     if autopilot == "ardupilot":
         for msg_id in (mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, mav.MAVLINK_MSG_ID_GPS_RAW_INT):
@@ -271,6 +309,8 @@ def wait_until_armable(m: Any, autopilot: str, started: float) -> None:
                 ekf = msg.flags & EKF_READY == EKF_READY
             else:
                 fix = msg.fix_type >= 3
+    if prepare is not None:
+        prepare(m)
     while time.monotonic() - started < READY_TIMEOUT_S:
         m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         if command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_ACCEPTED:
@@ -285,13 +325,17 @@ def wait_until_armable(m: Any, autopilot: str, started: float) -> None:
 
 
 @contextlib.contextmanager
-def booted(v: Vehicle, root: Path, speedup: float) -> Iterator[tuple[Booted, Any]]:
+def booted(
+    v: Vehicle, root: Path, speedup: float, prepare: Callable[[Any], None] | None = None
+) -> Iterator[tuple[Booted, Any]]:
+    """A fresh SITL, ready to arm; with ``prepare`` (the obstacle runs), with the proximity
+    sensor and ``prepare`` called once the estimator is ready, before arming."""
     scratch = Path(tempfile.mkdtemp(prefix=f"vfmav-real-{v.key}-"))
-    b = start_sitl(v, root, scratch, speedup)
+    b = start_sitl(v, root, scratch, speedup, proximity=prepare is not None)
     try:
         t0 = time.monotonic()
         m = link(b.harness_conn)
-        wait_until_armable(m, v.autopilot, t0)
+        wait_until_armable(m, v.autopilot, t0, prepare)
         yield b, m
     finally:
         with contextlib.suppress(Exception):
@@ -360,6 +404,8 @@ def fly_vfmav(
     yaw-rate form whatever the autopilot) or tuned (VF on ``mission_file``, tune's copy)."""
     law = "nlgl" if method == "nlgl" else "vf"
     extra = ["--setpoint-form", "yaw-rate"] if method == "vf-yaw-rate" else []
+    if method == "vf-noavoid":
+        extra = ["--set", "avoidance.enabled=false"]
     sc = scenario_of(name)
     out.mkdir(parents=True, exist_ok=True)
     cmd = [
@@ -390,6 +436,7 @@ def fly_vfmav(
         "nlgl": "NLGL",
         "vf-yaw-rate": "VF, yaw-rate form",
         "tuned": "VF, tuned by vfmav tune",
+        "vf-noavoid": "VF, avoidance off",
     }[method]
     row = Row(v.key, name, label, exit_status=str(r.returncode))
     row.wall_s = time.monotonic() - t0
@@ -415,7 +462,71 @@ def filled(row: Row, r: subprocess.CompletedProcess[str], name: str, run_csv: Pa
     y = np.array([float(q["y_m"]) for q in rows])
     for k, val in cross_track_rows(name, t, x, y).items():
         setattr(row, k, val)
+    if scenario_of(name).mission.obstacles:
+        speed = np.array([float(q["cmd_speed_m_s"]) for q in rows])
+        yaw_rate = np.array([float(q["cmd_yaw_rate_rad_s"]) for q in rows])
+        obstacle_rows(row, name, t, x, y, speed, yaw_rate)
     return row
+
+
+def world_of(name: str) -> tuple[Obstacle, ...]:
+    """The mission's obstacles in the mission frame, the inclusion fence among them."""
+    return obstacles_from(scenario_of(name).mission.obstacles)
+
+
+def obstacle_rows(
+    row: Row,
+    name: str,
+    t: np.ndarray[Any, Any],
+    x: np.ndarray[Any, Any],
+    y: np.ndarray[Any, Any],
+    cmd_speed: np.ndarray[Any, Any],
+    cmd_yaw_rate: np.ndarray[Any, Any],
+) -> None:
+    """Clearances, entries into taken space, the way back to the path and stalls, from the
+    track in the mission frame (the run's own clearance is its world's, which may leave the
+    fence out)."""
+    obs = world_of(name)
+    zones = [o for o in obs if not isinstance(o, Inclusion)]
+    fences = [o for o in obs if isinstance(o, Inclusion)]
+
+    def least(group: Sequence[Obstacle]) -> np.ndarray[Any, Any]:
+        return np.array([min(o.distance(a, b) for o in group) for a, b in zip(x, y, strict=True)])
+
+    taken = np.zeros(len(t), bool)
+    if zones:
+        dz = least(zones)
+        row.zone_clearance_m = float(dz.min())
+        taken |= dz < 0.0
+    if fences:
+        df = least(fences)
+        row.fence_clearance_m = float(df.min())
+        taken |= df < 0.0
+    row.entries = int(np.count_nonzero(taken[1:] & ~taken[:-1]) + taken[0])
+    stalled = (np.abs(cmd_speed) < 0.05) & (np.abs(cmd_yaw_rate) >= 0.5)
+    row.stall_s = float(np.sum(np.diff(t)[stalled[1:]])) if len(t) > 1 else 0.0
+    path = scenario_of(name).path
+    pass_s = -math.inf
+    for o in zones:
+        if isinstance(o, Circle):
+            c = path.closest_brute(o.centre_x_m, o.centre_y_m)
+            pass_s = max(pass_s, c.s_m + o.radius_m)
+        elif isinstance(o, Polygon):
+            pass_s = max(pass_s, *(path.closest_brute(px, py).s_m for px, py in o.vertices))
+    if not math.isfinite(pass_s):
+        return
+    along = np.array([path.closest_brute(a, b).s_m for a, b in zip(x, y, strict=True)])
+    passed = np.nonzero(along >= pass_s)[0]
+    if not len(passed):
+        row.note = "; ".join(filter(None, (row.note, "never passed the zones")))
+        return
+    off = path.distances(x, y) > BACK_ON_PATH_M
+    later = np.nonzero(off[passed[0] :])[0]
+    back = passed[0] if not len(later) else passed[0] + later[-1] + 1
+    if back < len(t):
+        row.back_on_path_s = float(t[back] - t[passed[0]])
+    else:
+        row.note = "; ".join(filter(None, (row.note, "not back on the path by the end")))
 
 
 def set_param(m: Any, name: str, value: float, timeout_s: float = 10.0) -> bool:
@@ -513,6 +624,29 @@ def fly_identify(v: Vehicle, b: Booted, m: Any, out: Path, speedup: float) -> Ro
     else:
         row.note = (stderr.strip().splitlines() or ["no output"])[-1][:120]
     return row
+
+
+def fly_model_obstacles(v: Vehicle, name: str, method: str, out: Path) -> Row:
+    """An obstacle layout in the built-in SITL (lockstep demo) as the mission gives it: its
+    preset vehicle, its ``sitl.proximity: ardupilot`` searching the fence as ArduPilot's SITL
+    sensor does; ``model-noavoid`` with avoidance off."""
+    off = method == "model-noavoid"
+    row = Row(v.key, name, "built-in SITL" + (", avoidance off" if off else ""))
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        sys.executable, "-m", "vfmav.cli", "demo", str(ROOT / "configs" / f"{name}.yaml"),
+        "--lockstep", "--out", str(out), "--json",
+        *(["--set", "avoidance.enabled=false"] if off else []),
+    ]  # fmt: skip
+    t0 = time.monotonic()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    row.wall_s = time.monotonic() - t0
+    row.exit_status = str(r.returncode)
+    row.warnings = sorted({w for w in LOUD if w in r.stderr and w != "TWO AVOIDERS"})
+    (out / "vfmav.log").write_text(r.stderr)
+    if not r.stdout.strip():
+        return filled(row, r, name, out)
+    return filled(row, r, name, next(out.glob(f"{name}_*.csv")))
 
 
 def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
@@ -617,14 +751,16 @@ def last_statustext(m: Any) -> str:
     return str(msg.text) if msg is not None else "(no message)"
 
 
-def upload(m: Any, items: list[Any]) -> None:
-    m.mav.mission_count_send(m.target_system, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
+def upload(m: Any, items: list[Any], mission_type: int = mav.MAV_MISSION_TYPE_MISSION) -> None:
+    m.mav.mission_count_send(m.target_system, 1, len(items), mission_type)
     end = time.monotonic() + 30.0
     while time.monotonic() < end:
         msg = m.recv_match(
             type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True, timeout=1
         )
         if msg is None:
+            continue
+        if getattr(msg, "mission_type", mission_type) != mission_type:
             continue
         if msg.get_type() == "MISSION_ACK":
             if msg.type != mav.MAV_MISSION_ACCEPTED:
@@ -634,13 +770,37 @@ def upload(m: Any, items: list[Any]) -> None:
     raise RuntimeError("mission upload timed out")
 
 
-def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup: float) -> Row:
-    """The autopilot's own AUTO mode on the mission's path, waypoints every ``spacing_m``."""
-    sc = scenario_of(name)
-    out.mkdir(parents=True, exist_ok=True)
-    m.setup_logfile(str(out / f"{name}_auto{spacing_m:g}.tlog"), mode="wb")
-    t0 = time.monotonic()
-    row = Row(v.key, name, f"AUTO, {spacing_m:g} m waypoints")
+@dataclass(frozen=True)
+class Anchor:
+    """The mission frame placed as ``service.anchor=start`` places it: at the vehicle's pose
+    (LOCAL_POSITION_NED, ATTITUDE yaw) while it stands at the start. Its global and local
+    positions then name the same point, so local offsets project about it (no need for the
+    EKF origin)."""
+
+    here: Home
+    north_m: float
+    east_m: float
+    rot_rad: float  # mission frame -> NED, about the start point
+    start_x_m: float
+    start_y_m: float
+
+    def to_ned(self, xm: float, ym: float) -> tuple[float, float]:
+        dx, dy = xm - self.start_x_m, ym - self.start_y_m
+        c, s = math.cos(self.rot_rad), math.sin(self.rot_rad)
+        return self.north_m + c * dx - s * dy, self.east_m + s * dx + c * dy
+
+    def to_mission(self, xn: float, yn: float) -> tuple[float, float]:
+        dx, dy = xn - self.north_m, yn - self.east_m
+        c, s = math.cos(-self.rot_rad), math.sin(-self.rot_rad)
+        return self.start_x_m + c * dx - s * dy, self.start_y_m + s * dx + c * dy
+
+    def to_lat_lon(self, xm: float, ym: float) -> tuple[float, float]:
+        n, e = self.to_ned(xm, ym)
+        return from_ned(self.here, n - self.north_m, e - self.east_m)
+
+
+def anchor_at_start(m: Any, ms: Any) -> Anchor | None:
+    """:class:`Anchor` from the vehicle's pose now (None without one)."""
     for msg_id in (
         mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
         mav.MAVLINK_MSG_ID_ATTITUDE,
@@ -651,30 +811,161 @@ def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup
     gpi = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
     att = m.recv_match(type="ATTITUDE", blocking=True, timeout=5)
     if pos is None or gpi is None or att is None:
+        return None
+    s0 = ms.vehicle.start
+    return Anchor(
+        Home(gpi.lat / 1e7, gpi.lon / 1e7, gpi.alt / 1e3),
+        float(pos.x),
+        float(pos.y),
+        float(att.yaw) - s0.heading_rad,
+        s0.x_m,
+        s0.y_m,
+    )
+
+
+def fence_items(m: Any, anchor: Anchor, obs: Sequence[Obstacle]) -> list[Any]:
+    """The obstacles as ArduPilot's fence items (mission_type FENCE, frame GLOBAL): an
+    inclusion polygon's vertices (5001, param1 = their count), an exclusion polygon's
+    (5002), an exclusion circle (5004, param1 = radius)."""
+    items: list[Any] = []
+
+    def item(cmd: int, p1: float, lat: float, lon: float) -> None:
+        items.append(
+            m.mav.mission_item_int_encode(
+                m.target_system, 1, len(items), mav.MAV_FRAME_GLOBAL, cmd, 0, 1,
+                p1, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, mav.MAV_MISSION_TYPE_FENCE,
+            )
+        )  # fmt: skip
+
+    for o in obs:
+        if isinstance(o, Circle):
+            item(
+                mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                o.radius_m,
+                *anchor.to_lat_lon(o.centre_x_m, o.centre_y_m),
+            )
+            continue
+        cmd = (
+            mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            if isinstance(o, Inclusion)
+            else mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+        )
+        for vx, vy in o.vertices:
+            item(cmd, len(o.vertices), *anchor.to_lat_lon(vx, vy))
+    return items
+
+
+def fence_count(m: Any) -> int | None:
+    """How many fence items the autopilot holds (MISSION_REQUEST_LIST, mission_type FENCE)."""
+    m.mav.mission_request_list_send(m.target_system, 1, mav.MAV_MISSION_TYPE_FENCE)
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end:
+        msg = m.recv_match(type="MISSION_COUNT", blocking=True, timeout=1.0)
+        if msg is not None and msg.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            # end the transaction (we do not read the items themselves)
+            m.mav.mission_ack_send(
+                m.target_system, 1, mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_FENCE
+            )
+            return int(msg.count)
+    return None
+
+
+def read_param(m: Any, name: str, timeout_s: float = 5.0) -> float | None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        m.mav.param_request_read_send(m.target_system, 1, name.encode(), -1)
+        msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+        if msg is not None and str(msg.param_id).rstrip("\x00") == name:
+            return float(msg.param_value)
+    return None
+
+
+SECTOR_TOLERANCE_M = 0.5
+"""How far a real sector reading at the start may be from the model's prediction."""
+
+
+def prepare_fence(name: str, notes: list[str]) -> Callable[[Any], None]:
+    """What an obstacle run does once the estimator is ready: checks the proximity defaults,
+    uploads the mission's obstacles as the fence, reads it back, and checks that DISTANCE_SENSOR
+    ids 10-17 arrive with what the built-in model of the sensor predicts from the start."""
+    sc = scenario_of(name)
+    obs = world_of(name)
+
+    def prepare(m: Any) -> None:
+        for p, value in FENCE_PARAMS.items():
+            held_value = read_param(m, p)
+            if held_value is None or abs(held_value - value) > 1e-3:
+                raise RuntimeError(f"{p} is {held_value}, not {value:g}")
+        anchor = anchor_at_start(m, sc.mission)
+        if anchor is None:
+            raise RuntimeError("no pose to place the fence")
+        items = fence_items(m, anchor, obs)
+        upload(m, items, mav.MAV_MISSION_TYPE_FENCE)
+        held = fence_count(m)
+        if held != len(items):
+            raise RuntimeError(f"the fence reads back {held} items, {len(items)} were sent")
+        command(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_DISTANCE_SENSOR, 100_000)
+        got: dict[int, float] = {}
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and len(got) < 8:
+            msg = m.recv_match(type="DISTANCE_SENSOR", blocking=True, timeout=1.0)
+            if msg is not None and 10 <= msg.id <= 17 and msg.orientation == msg.id - 10:
+                got[msg.id - 10] = msg.current_distance / 100.0
+        if len(got) < 8:
+            raise RuntimeError(f"the proximity sectors sent {sorted(got)} of 0-7")
+        # the model's prediction from the start pose, in the mission frame: the true pose
+        # (SIMSTATE), which the sensor uses, may be off the estimate the frame is placed on
+        s0 = sc.mission.vehicle.start
+        x0, y0, h0 = s0.x_m, s0.y_m, s0.heading_rad
+        command(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_SIMSTATE, 100_000)
+        att = m.recv_match(type="ATTITUDE", blocking=True, timeout=3)
+        sim = m.recv_match(type="SIMSTATE", blocking=True, timeout=3)
+        if sim is not None and att is not None:
+            n, e = to_ned(anchor.here, sim.lat / 1e7, sim.lng / 1e7)
+            x0, y0 = anchor.to_mission(anchor.north_m + n, anchor.east_m + e)
+            h0 += math.remainder(float(sim.yaw) - float(att.yaw), 2.0 * math.pi)
+            notes.append(
+                f"estimate off the truth at the start by {math.hypot(x0 - s0.x_m, y0 - s0.y_m):.2f}"
+                f" m, {math.degrees(h0 - s0.heading_rad):+.1f} deg"
+            )
+        world = World(obs)
+        want = [fence_search(world, x0, y0, h0 + i * math.pi / 4) for i in range(8)]
+        worst = max(abs(got[i] - want[i]) for i in range(8))
+        seen = "/".join(f"{got[i]:.1f}" for i in range(8))
+        notes.append(
+            f"fence {len(items)} items; sectors at the start {seen} m (model within {worst:.2f} m)"
+        )
+        if worst > SECTOR_TOLERANCE_M:
+            raise RuntimeError(
+                f"the sectors read {[round(got[i], 2) for i in range(8)]} m at the start, the "
+                f"model says {[round(w, 2) for w in want]}"
+            )
+
+    return prepare
+
+
+def fly_auto(v: Vehicle, name: str, spacing_m: float, m: Any, out: Path, speedup: float) -> Row:
+    """The autopilot's own AUTO mode on the mission's path, waypoints every ``spacing_m``."""
+    sc = scenario_of(name)
+    out.mkdir(parents=True, exist_ok=True)
+    m.setup_logfile(str(out / f"{name}_auto{spacing_m:g}.tlog"), mode="wb")
+    t0 = time.monotonic()
+    row = Row(v.key, name, f"AUTO, {spacing_m:g} m waypoints")
+    anchor = anchor_at_start(m, sc.mission)
+    if anchor is None:
         row.note = "no pose"
         return row
-    # the vehicle stands still: its global and local positions name the same point, so
-    # local offsets from it project about it (no need for the EKF origin)
-    here = Home(gpi.lat / 1e7, gpi.lon / 1e7, gpi.alt / 1e3)
-    s0 = sc.mission.vehicle.start
-    rot = att.yaw - s0.heading_rad  # mission frame -> NED, about the start point
-
-    def to_ned(xm: float, ym: float) -> tuple[float, float]:
-        dx, dy = xm - s0.x_m, ym - s0.y_m
-        c, s = math.cos(rot), math.sin(rot)
-        return pos.x + c * dx - s * dy, pos.y + s * dx + c * dy
-
-    def to_mission(xn: float, yn: float) -> tuple[float, float]:
-        dx, dy = xn - pos.x, yn - pos.y
-        c, s = math.cos(-rot), math.sin(-rot)
-        return s0.x_m + c * dx - s * dy, s0.y_m + s * dx + c * dy
+    to_mission = anchor.to_mission
 
     path = sc.path
     marks = [*np.arange(0.0, path.length_m, spacing_m), path.length_m]
     pts = []
     for s in marks:
-        n, e = to_ned(float(np.interp(s, path.s, path.x)), float(np.interp(s, path.s, path.y)))
-        pts.append(from_ned(here, n - pos.x, e - pos.y))
+        pts.append(
+            anchor.to_lat_lon(
+                float(np.interp(s, path.s, path.x)), float(np.interp(s, path.s, path.y))
+            )
+        )
     speed = float(path.speed.max())
     items = _mission_items(m, v.autopilot, pts, speed)
     upload(m, items)
@@ -764,6 +1055,25 @@ def plot_track(sc: Any, x: Any, y: Any, label: str, png: Path) -> None:
     plt.close(fig)
 
 
+def draw_obstacles(ax: Any, obs: Sequence[Obstacle]) -> None:
+    """Exclusion zones filled, the inclusion fence as its outline (east right, north up)."""
+    for o in obs:
+        if isinstance(o, Circle):
+            a = np.linspace(0.0, 2.0 * math.pi, 100)
+            ax.fill(
+                o.centre_y_m + o.radius_m * np.sin(a),
+                o.centre_x_m + o.radius_m * np.cos(a),
+                color="C3",
+                alpha=0.35,
+            )
+        else:
+            v = np.asarray([*o.vertices, o.vertices[0]])
+            if isinstance(o, Inclusion):
+                ax.plot(v[:, 1], v[:, 0], color="k", lw=1.5)
+            else:
+                ax.fill(v[:, 1], v[:, 0], color="C3", alpha=0.35)
+
+
 def plot_compare(vehicle: str, name: str, out: Path, runs: list[tuple[str, Path]]) -> None:
     """Cross-track over time of every method on one vehicle and mission."""
     import matplotlib
@@ -773,6 +1083,7 @@ def plot_compare(vehicle: str, name: str, out: Path, runs: list[tuple[str, Path]
 
     sc = scenario_of(name)
     fig, (ax_map, ax) = plt.subplots(1, 2, figsize=(13, 5.5))
+    draw_obstacles(ax_map, world_of(name))
     ax_map.plot(sc.path.y, sc.path.x, color="0.6", lw=2, label="reference")
     for label, csv_path in runs:
         if not csv_path.exists():
@@ -814,6 +1125,8 @@ def table(rows: list[Row]) -> str:
         "| autopilot and model | mission | method | peak / RMS cross-track (m) | after 10 s (m) "
         "| final error (m) | settling (s) | mean speed (m/s) | saturated | warnings | exit |"
     )
+    if any(r.zone_clearance_m is not None or r.fence_clearance_m is not None for r in rows):
+        return obstacle_table(rows)
     lines = [head, "|" + "---|" * 11]
     for r in rows:
         lines.append(
@@ -826,6 +1139,45 @@ def table(rows: list[Row]) -> str:
             + " |"
         )
     return "\n".join(lines)
+
+
+def obstacle_table(rows: list[Row]) -> str:
+    """The table with the obstacle runs' columns: least clearance to the zones and the fence,
+    entries into either, the time back on the path after the zones, stalls."""
+    labels = {v.key: v.label for v in VEHICLES}
+    lines = [
+        "| autopilot and model | mission | method | clearance zones / fence (m) | entries "
+        "| back on path (s) | stalled (s) | peak / RMS cross-track (m) | final error (m) "
+        "| warnings | exit |",
+        "|" + "---|" * 11,
+    ]
+    for r in rows:
+        lines.append(
+            f"| {labels[r.vehicle]} | {r.mission} | {r.method} "
+            f"| {_f(r.zone_clearance_m, 2)} / {_f(r.fence_clearance_m, 2)} "
+            f"| {'-' if r.entries is None else r.entries} | {_f(r.back_on_path_s, 1)} "
+            f"| {_f(r.stall_s, 1)} | {_f(r.peak_m)} / {_f(r.rms_m)} | {_f(r.final_m)} "
+            f"| {', '.join(r.warnings) or '-'} | {r.exit_status}"
+            + (f" ({r.note})" if r.note else "")
+            + " |"
+        )
+    return "\n".join(lines)
+
+
+def summary(row: Row, fenced: bool) -> str:
+    """One line of a run for the progress output."""
+    seen = (
+        f", clearance zones {_f(row.zone_clearance_m, 2)} / fence "
+        f"{_f(row.fence_clearance_m, 2)} m, {row.entries} entries, back on the path "
+        f"{_f(row.back_on_path_s, 1)} s, stalled {_f(row.stall_s, 1)} s"
+        if fenced
+        else ""
+    )
+    return (
+        f"peak {_f(row.peak_m)} m, RMS {_f(row.rms_m)} m, exit {row.exit_status}{seen}"
+        f"{', ' + ', '.join(row.warnings) if row.warnings else ''}"
+        f"{' (' + row.note + ')' if row.note else ''} in {row.wall_s:.0f} s"
+    )
 
 
 def plan(v: Vehicle) -> list[tuple[str, str]]:
@@ -841,6 +1193,8 @@ def plan(v: Vehicle) -> list[tuple[str, str]]:
             out += [(name, "auto5"), (name, "auto20")]
     if v.autopilot == "px4":
         out.append((v.missions[0], "vf-yaw-rate"))
+    for name in v.obstacle_missions:
+        out += [(name, m) for m in ("vf", "vf-noavoid", "model", "model-noavoid")]
     return out
 
 
@@ -852,7 +1206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--missions", default="", help="comma-separated missions to fly (default: all)")
     p.add_argument(
         "--methods",
-        default="identify,vf,nlgl,model,tuned,auto5,auto20,vf-yaw-rate",
+        default="identify,vf,nlgl,model,tuned,auto5,auto20,vf-yaw-rate,vf-noavoid,model-noavoid",
         help="comma-separated",
     )
     args = p.parse_args(argv)
@@ -885,19 +1239,29 @@ def main(argv: Sequence[str] | None = None) -> int:
             root = Path(os.path.expanduser(roots[v.autopilot] or ""))
             run_dir = args.out / v.key / f"{name}_{meth}"
             what = (
-                "the built-in SITL" if meth == "model" else f"booting the SITL (x{args.speedup:g})"
+                "the built-in SITL"
+                if meth.startswith("model")
+                else f"booting the SITL (x{args.speedup:g})"
             )
             say(
                 f"[{i}/{len(jobs)}] {v.key} {name} {meth}: {what} ... "
                 f"({time.monotonic() - started:.0f} s so far)"
             )
+            fenced = name in v.obstacle_missions
             try:
-                if meth == "model":
+                if meth == "model" and not fenced:
                     row = fly_model(v, name, args.out, run_dir)
                     rows.append(row)
                     say(f"    peak {_f(row.peak_m)} m, RMS {_f(row.rms_m)} m{_noted(row)}")
                     continue
-                with booted(v, root, args.speedup) as (b, m):
+                if meth.startswith("model"):
+                    row = fly_model_obstacles(v, name, meth, run_dir)
+                    rows.append(row)
+                    say(f"    {summary(row, fenced)}")
+                    continue
+                notes: list[str] = []
+                prepare = prepare_fence(name, notes) if fenced else None
+                with booted(v, root, args.speedup, prepare) as (b, m):
                     if meth == "identify":
                         row = fly_identify(v, b, m, run_dir, args.speedup)
                     elif meth.startswith("auto"):
@@ -907,17 +1271,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                         m.close()  # the TCP port is the user's now
                         tuned, how = tune_copy(v, name, run_dir) if meth == "tuned" else (None, "")
                         row = fly_vfmav(v, name, meth, b, run_dir, args.speedup, tuned)
-                        row.note = "; ".join(x for x in (cap, how, row.note) if x)
+                        row.note = "; ".join(x for x in (cap, how, *notes, row.note) if x)
             except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
                 label = f"AUTO, {meth[4:]} m waypoints" if meth.startswith("auto") else meth.upper()
                 row = Row(v.key, name, label, note=str(exc)[:120])
             rows.append(row)
-            say(
-                f"    peak {_f(row.peak_m)} m, RMS {_f(row.rms_m)} m, exit {row.exit_status}"
-                f"{', ' + ', '.join(row.warnings) if row.warnings else ''}"
-                f"{' (' + row.note + ')' if row.note else ''} in {row.wall_s:.0f} s"
-            )
+            say(f"    {summary(row, fenced)}")
         for v in vehicles:
+            for name in v.obstacle_missions:
+                found: list[tuple[str, Path]] = []
+                for meth in ("vf", "vf-noavoid", "model", "model-noavoid"):
+                    got = sorted((args.out / v.key / f"{name}_{meth}").glob(f"{name}_*.csv"))
+                    found += [(meth, got[0])] if got else []
+                if found:
+                    plot_compare(v.key, name, args.out, found)
             for name in v.missions:
                 runs = [
                     (meth, args.out / v.key / f"{name}_{meth}" / f"{name}_{meth}.csv")
