@@ -153,6 +153,8 @@ class Row:
     """From passing the last zone to back within BACK_ON_PATH_M of the path for good."""
     stall_s: float | None = None
     """Time commanded (near) zero speed with a yaw rate of 0.5 rad/s or more."""
+    yaw_flips: int | None = None
+    """Sign changes of a commanded yaw rate of 0.5 rad/s or more (a turn that flips)."""
     exit_status: str = "-"
     wall_s: float = 0.0
     note: str = ""
@@ -505,6 +507,8 @@ def obstacle_rows(
     row.entries = int(np.count_nonzero(taken[1:] & ~taken[:-1]) + taken[0])
     stalled = (np.abs(cmd_speed) < 0.05) & (np.abs(cmd_yaw_rate) >= 0.5)
     row.stall_s = float(np.sum(np.diff(t)[stalled[1:]])) if len(t) > 1 else 0.0
+    hard = np.sign(cmd_yaw_rate[np.abs(cmd_yaw_rate) >= 0.5])
+    row.yaw_flips = int(np.count_nonzero(hard[1:] != hard[:-1]))
     path = scenario_of(name).path
     pass_s = -math.inf
     for o in zones:
@@ -1147,8 +1151,8 @@ def obstacle_table(rows: list[Row]) -> str:
     labels = {v.key: v.label for v in VEHICLES}
     lines = [
         "| autopilot and model | mission | method | clearance zones / fence (m) | entries "
-        "| back on path (s) | stalled (s) | peak / RMS cross-track (m) | final error (m) "
-        "| warnings | exit |",
+        "| back on path (s) | stalled (s) / yaw flips | peak / RMS cross-track (m) "
+        "| final error (m) | warnings | exit |",
         "|" + "---|" * 11,
     ]
     for r in rows:
@@ -1156,7 +1160,8 @@ def obstacle_table(rows: list[Row]) -> str:
             f"| {labels[r.vehicle]} | {r.mission} | {r.method} "
             f"| {_f(r.zone_clearance_m, 2)} / {_f(r.fence_clearance_m, 2)} "
             f"| {'-' if r.entries is None else r.entries} | {_f(r.back_on_path_s, 1)} "
-            f"| {_f(r.stall_s, 1)} | {_f(r.peak_m)} / {_f(r.rms_m)} | {_f(r.final_m)} "
+            f"| {_f(r.stall_s, 1)} / {'-' if r.yaw_flips is None else r.yaw_flips} "
+            f"| {_f(r.peak_m)} / {_f(r.rms_m)} | {_f(r.final_m)} "
             f"| {', '.join(r.warnings) or '-'} | {r.exit_status}"
             + (f" ({r.note})" if r.note else "")
             + " |"
@@ -1169,7 +1174,7 @@ def summary(row: Row, fenced: bool) -> str:
     seen = (
         f", clearance zones {_f(row.zone_clearance_m, 2)} / fence "
         f"{_f(row.fence_clearance_m, 2)} m, {row.entries} entries, back on the path "
-        f"{_f(row.back_on_path_s, 1)} s, stalled {_f(row.stall_s, 1)} s"
+        f"{_f(row.back_on_path_s, 1)} s, stalled {_f(row.stall_s, 1)} s, {row.yaw_flips} yaw flips"
         if fenced
         else ""
     )
