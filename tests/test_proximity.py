@@ -15,6 +15,7 @@ from vfmav.law import Limits, ReferencePoint, VehicleState, VFGains, guide
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.telemetry import Telemetry
 from vfmav.obstacle import AvoidanceParams, repulsion
+from vfmav.sectors import SECTOR_POINTS
 
 AUTOPILOT = mc.Codec(1, 1)
 COMPANION = mc.Codec(255, 190)
@@ -50,7 +51,7 @@ def test_a_reading_below_min_distance_is_nothing_seen() -> None:
 def test_a_sector_without_a_field_of_view_covers_its_45_degrees() -> None:
     # GIVEN a 5 m reading in the sector at orientation 2 (90 degrees: right), no fov given
     pts = mc.distance_sensor_points(sector(500, orientation=2))
-    assert pts is not None and len(pts) == mc.SECTOR_POINTS
+    assert pts is not None and len(pts) == SECTOR_POINTS
     # THEN points at 5 m spread over 67.5..112.5 degrees
     assert all(r == pytest.approx(5.0) for r, _ in pts)
     bearings = [math.degrees(b) for _, b in pts]
@@ -69,7 +70,7 @@ def test_a_sector_that_sees_nothing_clears_what_it_saw() -> None:
     tel = Telemetry()
     tel.system, tel.component = 1, 1
     tel.accept(sector(800, orientation=1))
-    assert len(tel.obstacle_points(1.0, 0.5)) == mc.SECTOR_POINTS
+    assert len(tel.obstacle_points(1.0, 0.5)) == SECTOR_POINTS
     tel.accept(sector(20000, orientation=1))
     assert tel.obstacle_points(1.0, 0.5) == []
 

@@ -233,7 +233,19 @@ def test_an_ardupilot_vehicle_says_what_it_is(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-2000:]
 
 
-CONFIGS = sorted(p.stem for p in (ROOT / "configs").glob("*.yaml"))
+BLOCKED_BY_DESIGN = ("real_fence_wall",)
+"""Shipped missions whose reference runs into a wall: they end BLOCKED, exit 5."""
+CONFIGS = sorted(
+    p.stem for p in (ROOT / "configs").glob("*.yaml") if p.stem not in BLOCKED_BY_DESIGN
+)
+
+
+@pytest.mark.parametrize("name", BLOCKED_BY_DESIGN)
+def test_a_mission_into_a_wall_ends_blocked_without_hitting_anything(name: str) -> None:
+    code, m, err = demo_run(str(ROOT / "configs" / f"{name}.yaml"))
+    assert code == 5, err[-2000:]
+    assert m["collisions"] == 0 and m["min_obstacle_clearance_m"] > 0.0
+    assert "BLOCKED at t = " in err and "NOT FOLLOWING" not in err
 
 
 @pytest.mark.parametrize("name", CONFIGS)

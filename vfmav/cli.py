@@ -24,6 +24,9 @@ EXIT_ABORTED = 3
 EXIT_OFF_TRACK = 4
 """The mission ran to its end but not as commanded: it ended off track, or the vehicle did
 not follow a setpoint channel."""
+EXIT_BLOCKED = 5
+"""The way was blocked (an obstacle in the corridor ahead, closer than the vehicle needs to
+stop, or a trap it could not turn out of): the vehicle was stopped before it."""
 
 
 class UserError(Exception):
@@ -252,7 +255,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     scenario = load_mission(args.mission, args.overrides)
     out = prepare_out(args.out)
     result = sim.run(scenario, args.law)
-    metrics = {"mission": scenario.mission.name, "law": result.law, **result.metrics}
+    metrics = {
+        "mission": scenario.mission.name,
+        "law": result.law,
+        **result.metrics,
+        "blocked_at_s": result.blocked.t_s if result.blocked else None,
+    }
     if out is not None:
         stem = f"{scenario.mission.name}_{result.law}"
         result.log.write_csv(out / f"{stem}.csv")
@@ -264,6 +272,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
             log.warning("matplotlib is not installed: no plot (pip install 'vfmav[plot]')")
         (out / f"{stem}.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     report(metrics, args.json)
+    if result.blocked is not None:
+        print(f"vfmav: mission ended, {result.blocked.describe()}", file=sys.stderr)
+        return EXIT_BLOCKED
     return 0
 
 
@@ -366,6 +377,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "law": scenario.mission.guidance.law,
             **m,
             "not_following": svc.not_following,
+            "blocked_at_s": svc.blocked.t_s if svc.blocked else None,
             **svc.latency_summary(),
         }
         report(m, args.json)
@@ -377,6 +389,9 @@ def outcome(svc: Any, metrics: dict[str, Any]) -> int:
     if "aborted" in svc.exit_reason:
         print(f"vfmav: {svc.exit_reason}", file=sys.stderr)
         return EXIT_ABORTED
+    if svc.blocked is not None:
+        print(f"vfmav: mission ended, {svc.blocked.describe()}", file=sys.stderr)
+        return EXIT_BLOCKED
     if svc.exit_reason != "mission complete" or not metrics:
         return 0  # stopped by a signal: the vehicle is stopped and nothing is claimed
     problems = []
@@ -449,6 +464,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "law": law,
         **result.metrics,
         "not_following": result.service.not_following,
+        "blocked_at_s": result.service.blocked.t_s if result.service.blocked else None,
         **result.service.latency_summary(),
     }
     if out is not None:

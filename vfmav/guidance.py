@@ -8,11 +8,12 @@ keeping the only state a step needs between calls (the path cursor). Pure: no cl
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from vfmav import law
+from vfmav import law, obstacle
 from vfmav.baselines import NLGLParams, PurePursuitParams, nlgl, pure_pursuit
 from vfmav.geo import Home, to_ned
 from vfmav.mission import GuidanceSpec, Mission
@@ -27,12 +28,22 @@ from vfmav.reference import (
     circle_path,
     waypoint_path,
 )
-from vfmav.world import Circle, Obstacle, Polygon, Scanner, World
+from vfmav.sectors import Sector, SectorMap, sector_points
+from vfmav.world import Scanner, World, obstacles_from
 
 STOP_DECEL_SHARE = 0.5
 """An open path's reference brakes to its end at this share of the vehicle's acceleration
 limit: braking at the whole of it leaves a lagged speed loop no margin (rover_waypoints, speed
 lag 0.4 s, 1 m/s^2: it stopped 2.0 m past the end; at half, 0.38 m, lockstep demo)."""
+
+AT_REST_M_S = 0.05
+"""Slower than this the vehicle is at rest (a blocked run ends once it is)."""
+SIDE_MEMORY_S = 3.0
+"""The side an obstacle was passed on is kept this long after it was last in view (a sensor
+that loses it for a moment, as a sector's single ray does, does not make the vehicle choose
+again)."""
+CRAWL_M_S = 0.25
+"""The brake's cap below this: the way ahead is blocked (:meth:`Guidance._brake`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,13 +111,7 @@ def _trajectory(m: Mission) -> Trajectory:
 
 
 def build_world(m: Mission) -> World:
-    obs: list[Obstacle] = []
-    for o in m.obstacles:
-        if o.circle is not None:
-            obs.append(Circle(o.circle.centre_m[0], o.circle.centre_m[1], o.circle.radius_m))
-        elif o.polygon is not None:
-            obs.append(Polygon(o.polygon.vertices_m))
-    return World(tuple(obs))
+    return World(obstacles_from(m.obstacles))
 
 
 def mission_home(m: Mission) -> Home:
@@ -197,7 +202,11 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
             turn_time_s=g.turn_time_s,
             creep_speed_m_s=g.creep_speed_m_s,
         ),
-        avoidance=AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m) if a.enabled else None,
+        avoidance=(
+            AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m, a.width_m, a.stop_margin_m)
+            if a.enabled
+            else None
+        ),
         dt_s=1.0 / m.sim.rate_hz,
         estimate=build_estimate(m),
         params=GuidanceParams.of(g),
@@ -226,6 +235,19 @@ class Step:
     tracking_error_m: float
 
 
+@dataclass(frozen=True, slots=True)
+class Blocked:
+    """The way was found blocked at mission time ``t_s``: why, and what the sensors saw
+    (:func:`vfmav.obstacle.picture`)."""
+
+    t_s: float
+    why: str
+    picture: str
+
+    def describe(self) -> str:
+        return f"BLOCKED at t = {self.t_s:.1f} s: {self.why}; sensors: {self.picture}"
+
+
 def v_prev(previous_speed_m_s: float | None, state: law.VehicleState) -> float:
     """The speed the acceleration limit starts from: the last command, or the measured."""
     return state.speed_m_s if previous_speed_m_s is None else previous_speed_m_s
@@ -248,6 +270,15 @@ class Guidance:
         self.creep_side = 0.0  # the side the last creep turned to (law.creep)
         self.creep_s = 0.0  # how long the vehicle has been creeping (law.CREEP_MAX_S)
         self.obstacle_side: Side = "none"  # the side the last step passed an obstacle on
+        self.obstacle_seen_t = -math.inf  # when an obstacle was last in view
+        self.sector_map = SectorMap(
+            scenario.mission.avoidance.sector_memory_s, scenario.scanner.range_m
+        )
+        """The sector readings fused over time (:mod:`vfmav.sectors`)."""
+        self.creep_seen = False  # obstacles were in view during this creep
+        self.blocked: Blocked | None = None
+        """Set once the way is found blocked (:meth:`_blocked`): from then on every step is a
+        stop, until the run ends."""
         self.sent: collections.deque[tuple[float, float]] = collections.deque()
         """(mission time, yaw rate) of the commands sent within the yaw lead: in flight."""
         self.slip_rad: float | None = None
@@ -259,7 +290,9 @@ class Guidance:
         self.speed_state_m_s = None
         self.creep_side = 0.0
         self.creep_s = 0.0
+        self.creep_seen = False
         self.obstacle_side = "none"
+        self.sector_map.reset()
         self.sent.clear()
 
     def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
@@ -317,16 +350,69 @@ class Guidance:
         curvature = ref.yaw_rate_rad_s / ref.speed_m_s
         return law.ReferencePoint(ref.x_m, ref.y_m, ref.heading_rad, cap, curvature * cap, 0.0)
 
+    def _brake(
+        self,
+        t_s: float,
+        cmd: law.Command,
+        points: Sequence[tuple[float, float]],
+        av: AvoidanceParams,
+    ) -> law.Command:
+        """The brake the lateral repulsion lacks. The nearest point in the corridor ahead
+        (``avoidance.width_m`` wide) caps the speed at the one from which the vehicle still
+        stops ``avoidance.stop_margin_m`` short of it (its speed lag, then braking at its
+        acceleration limit: :func:`vfmav.obstacle.safe_speed`). When the cap falls below
+        :data:`CRAWL_M_S`, or a vehicle that cannot pivot has crept
+        :data:`vfmav.law.CREEP_MAX_S` without turning out, obstacles in view during the creep
+        (a trap), the way is blocked: :attr:`blocked` is set and the vehicle stopped."""
+        seen = [p for p in points if p[0] <= av.range_m]
+        self.creep_seen = bool(self.creep_s and (self.creep_seen or seen))
+        hit = obstacle.in_the_way(seen, av.width_m, av.range_m) if seen else None
+        why = ""
+        if hit is not None:
+            ahead = hit[0] * math.cos(hit[1])
+            lag = self.scenario.vehicle.lags.speed_tau_s
+            cap = obstacle.safe_speed(ahead, self.limits.accel_max_m_s2, lag, av.stop_margin_m)
+            if cap < CRAWL_M_S:
+                why = (
+                    f"an obstacle {hit[0]:.1f} m ahead at {math.degrees(hit[1]):+.0f} deg, in "
+                    f"the {av.width_m:g} m corridor and within {av.stop_margin_m:g} m and what "
+                    "it takes to stop: stopped before it"
+                )
+            elif cmd.speed_m_s > cap:
+                cmd = dataclasses.replace(cmd, speed_m_s=cap, extra={**cmd.extra, "brake": cap})
+        if not why and self.creep_s > law.CREEP_MAX_S and self.creep_seen:
+            why = (
+                f"crept {law.CREEP_MAX_S:g} s without turning out, with obstacles in view "
+                "(the way round is blocked): stopped"
+            )
+        if not why:
+            return cmd
+        self.blocked = Blocked(t_s, why, obstacle.picture(seen))
+        return law.brake(cmd)
+
     def step(
         self,
         t_s: float,
         state: law.VehicleState,
         obstacle_points: Sequence[tuple[float, float]] = (),
         dt_s: float | None = None,
+        sectors: Sequence[Sector] = (),
     ) -> Step:
+        """One step at mission time ``t_s`` from the reported ``state``: ``obstacle_points``
+        (range, bearing from the nose) from a scan, ``sectors`` the sector readings of now
+        (fused over ``avoidance.sector_memory_s`` into more points; spread over their sectors
+        when it is 0)."""
         sc = self.scenario
         g = self.p
         dt = sc.dt_s if dt_s is None else dt_s
+        if sectors and sc.avoidance is not None:
+            if self.sector_map.memory_s > 0.0:
+                x, y, psi = state.x_m, state.y_m, state.heading_rad
+                self.sector_map.update(t_s, x, y, psi, sectors)
+                fused = self.sector_map.points(x, y, psi)
+            else:
+                fused = [p for s in sectors for p in sector_points(s)]
+            obstacle_points = [*obstacle_points, *fused]
         state = self.over_ground(state, dt)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
         traj = sc.trajectory
@@ -363,11 +449,21 @@ class Guidance:
                 self.creep_side,
                 self.obstacle_side,
             )
-            self.obstacle_side = cmd.obstacle.side if cmd.obstacle is not None else "none"
+            if cmd.obstacle is not None and cmd.obstacle.side != "none":
+                self.obstacle_side = cmd.obstacle.side
+                self.obstacle_seen_t = t_s
+            elif t_s - self.obstacle_seen_t > SIDE_MEMORY_S:
+                self.obstacle_side = "none"
             self.speed_state_m_s = cmd.speed_state_m_s
             self.creep_side = cmd.creep_side
             self.creep_s = self.creep_s + dt if cmd.creep_side else 0.0
-            if self.creep_s > law.CREEP_MAX_S:  # crept and did not turn: stop instead
+            if self.blocked is not None:
+                cmd = law.brake(cmd)
+            elif sc.avoidance is not None and g.form == "autopilot":
+                cmd = self._brake(t_s, cmd, obstacle_points, sc.avoidance)
+            if (
+                self.blocked is None and self.creep_s > law.CREEP_MAX_S
+            ):  # crept and did not turn: stop instead
                 cmd = law.stop(cmd, self.limits, v_prev(prev, state), dt)
         elif self.law == "nlgl":
             cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits, prev)

@@ -160,6 +160,21 @@ def stop(cmd: Command, limits: Limits, previous_speed_m_s: float, dt_s: float) -
     )
 
 
+def brake(cmd: Command) -> Command:
+    """``cmd`` replaced by a stop sent at once (speed and yaw rate 0, not slewed by the
+    acceleration limit: the autopilot brakes as hard as it is set to), marked
+    ``extra["blocked"]``: the way ahead is blocked (:func:`vfmav.obstacle.in_the_way`)."""
+    return dataclasses.replace(
+        cmd,
+        speed_m_s=0.0,
+        yaw_rate_rad_s=0.0,
+        raw_speed_m_s=0.0,
+        raw_yaw_rate_rad_s=0.0,
+        saturation=NO_SATURATION,
+        extra={**cmd.extra, "blocked": 1.0},
+    )
+
+
 def creep(
     raw_v: float,
     raw_w: float,

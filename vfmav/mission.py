@@ -317,10 +317,22 @@ class ScannerSpec:
 
 @dataclass(frozen=True)
 class AvoidanceSpec:
+    """The paper's repulsion (k_o, d_saf_m, the scanner's range as R_d) and, in the autopilot
+    form, the brake beside it: the nearest obstacle in the corridor ``width_m`` wide ahead caps
+    the speed at the one from which the vehicle stops ``stop_margin_m`` short of it; when the
+    cap falls to a crawl, the vehicle is stopped and the run ends BLOCKED (see
+    :meth:`vfmav.guidance.Guidance._brake`)."""
+
     enabled: bool = False
     k_o: float = num(10.0, 0.0, 1e6, lo_open=True)
     d_saf_m: float = num(5.0, 0.0, 1e5)
     scanner: ScannerSpec = ScannerSpec()
+    width_m: float = num(1.5, 0.0, 1e3)
+    stop_margin_m: float = num(1.0, 0.0, 1e3)
+    sector_memory_s: float = num(3.0, 0.0, 600.0)
+    """Sector readings (DISTANCE_SENSOR) are fused over this long (:mod:`vfmav.sectors`):
+    each reading's arc, minus what the other recent readings saw free. 0 = each reading
+    spread over its sector as it comes."""
 
 
 @dataclass(frozen=True)

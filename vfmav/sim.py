@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from vfmav import metrics
-from vfmav.guidance import Guidance, Scenario, reported_state
+from vfmav.guidance import AT_REST_M_S, Blocked, Guidance, Scenario, reported_state
 from vfmav.law import VehicleState
 from vfmav.model import measure
 from vfmav.runlog import RunLog
@@ -22,6 +22,7 @@ class SimResult:
     law: str
     log: RunLog
     metrics: dict[str, Any]
+    blocked: Blocked | None = None
 
 
 def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
@@ -46,6 +47,8 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
         )
         clearance = world.clearance(vs.x_m, vs.y_m) if world.obstacles else math.inf
         log.append(t, vs, step, clearance)
+        if guidance.blocked is not None and abs(state.speed_m_s) < AT_REST_M_S:
+            break  # stopped before what blocks the way: the run ends, as the service's does
         if n < n_steps:
             state = scenario.vehicle.step(
                 state, step.command.speed_m_s, step.command.yaw_rate_rad_s, dt
@@ -53,4 +56,4 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
     result = metrics.compute(
         log.series(bool(world.obstacles)), scenario.path, scenario.mission.service.tolerance_m
     )
-    return SimResult(scenario, guidance.law, log, result)
+    return SimResult(scenario, guidance.law, log, result, guidance.blocked)

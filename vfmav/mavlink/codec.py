@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from vfmav.geo import Home, from_ned, to_ned
 from vfmav.mavlink import signing as signing_io
+from vfmav.sectors import Sector, sector_points
 
 log = logging.getLogger(__name__)
 
@@ -397,30 +398,35 @@ SECTOR_FOV_RAD = math.radians(45.0)
 NOTHING_SEEN_MARGIN_CM = 10
 """A reading within this of max_distance is "nothing seen": ArduPilot sends a sector
 without a reading at max_distance (20000 cm) and 19990 cm when its search finds nothing."""
-SECTOR_POINTS = 5
-"""A reading is this many points spread across the sensor's field of view at its range: the
-obstacle may be anywhere in it."""
 
 
-def distance_sensor_points(msg: Message) -> list[tuple[float, float]] | None:
-    """DISTANCE_SENSOR -> points (range_m, bearing_rad) across its field of view; [] when the
-    sensor sees nothing in its sector (a reading at or within 10 cm of max_distance, or below
-    min_distance, or 0: it clears what that sector saw before), None when the sensor is not
-    horizontal (it says nothing about the ground plane)."""
+def distance_sensor_sector(msg: Message) -> Sector | None:
+    """DISTANCE_SENSOR -> the sector it reads (:class:`vfmav.sectors.Sector`): its orientation's
+    bearing and half its field of view (45 degrees when none is given), the range, and how far
+    it is known free. A reading at or within 10 cm of max_distance is "nothing seen" (free to
+    max_distance); one below min_distance, or 0, says nothing (range inf, free 0). None when the
+    sensor is not horizontal (it says nothing about the ground plane)."""
     bearing = sensor_orientation_bearing_rad(int(msg.orientation))
     if bearing is None:
         return None
     d, lo, hi = int(msg.current_distance), int(msg.min_distance), int(msg.max_distance)
-    if d == 0 or d < lo or d >= hi - NOTHING_SEEN_MARGIN_CM:
-        return []
     fov = float(getattr(msg, "horizontal_fov", 0.0) or 0.0)
     if not (math.isfinite(fov) and fov > 0.0):
         fov = SECTOR_FOV_RAD
-    r = d / 100.0
     half = min(fov, math.pi) / 2.0
-    return [
-        (r, bearing - half + 2.0 * half * i / (SECTOR_POINTS - 1)) for i in range(SECTOR_POINTS)
-    ]
+    if d == 0 or d < lo:
+        return Sector(bearing, half, math.inf, 0.0)
+    if d >= hi - NOTHING_SEEN_MARGIN_CM:
+        return Sector(bearing, half, math.inf, hi / 100.0)
+    return Sector(bearing, half, d / 100.0, hi / 100.0)
+
+
+def distance_sensor_points(msg: Message) -> list[tuple[float, float]] | None:
+    """DISTANCE_SENSOR -> points (range_m, bearing_rad) across its field of view; [] when the
+    sensor sees nothing in its sector (:func:`distance_sensor_sector`: it clears what that
+    sector saw before), None when the sensor is not horizontal."""
+    s = distance_sensor_sector(msg)
+    return None if s is None else sector_points(s)
 
 
 def _setpoint_body(

@@ -16,6 +16,7 @@ from typing import Any
 
 from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
+from vfmav.sectors import Sector, sector_points
 
 log = logging.getLogger(__name__)
 ATTITUDE_MAX_AGE_S = 0.25
@@ -76,6 +77,7 @@ class Telemetry:
         self._attitude: tuple[float, float, float] | None = None  # (t_s, yaw, yaw rate)
         self._last_pos_t: float | None = None
         self._points: dict[tuple[str, int], tuple[float, list[tuple[float, float]]]] = {}
+        self._sectors: dict[int, tuple[float, Sector]] = {}
         self.counters = TelemetryCounters()
         self.restarted = False
         self.statustexts: list[str] = []
@@ -148,12 +150,10 @@ class Telemetry:
             if kind == "GPS_GLOBAL_ORIGIN" or self.home is None:
                 self.home = Home(mc.e7_to_deg(lat), mc.e7_to_deg(lon), msg.altitude / 1000.0)
         elif kind == "DISTANCE_SENSOR":
-            pts = mc.distance_sensor_points(msg)
-            if pts is not None:  # a sector that sees nothing clears what it saw
-                self._points[("ds", int(msg.id) * 64 + int(msg.orientation))] = (
-                    mc.ms_to_s(msg.time_boot_ms),
-                    pts,
-                )
+            sector = mc.distance_sensor_sector(msg)
+            if sector is not None:  # a sector that sees nothing clears what it saw
+                key = int(msg.id) * 64 + int(msg.orientation)
+                self._sectors[key] = (mc.ms_to_s(msg.time_boot_ms), sector)
         elif kind == "OBSTACLE_DISTANCE":
             try:
                 pts = mc.obstacle_distance_points(msg)
@@ -192,6 +192,7 @@ class Telemetry:
                 )
                 self._attitude = None
                 self._points.clear()
+                self._sectors.clear()
                 self.custom_mode = None  # unknown until its next heartbeat
                 self.armed = False
             elif t == self._last_pos_t:
@@ -216,10 +217,23 @@ class Telemetry:
         self.counters.poses += 1
         return self.pose
 
-    def obstacle_points(self, now_s: float, max_age_s: float) -> list[tuple[float, float]]:
-        """Every point not older than ``max_age_s`` (range_m, bearing_rad clockwise)."""
+    def scan_points(self, now_s: float, max_age_s: float) -> list[tuple[float, float]]:
+        """The OBSTACLE_DISTANCE points not older than ``max_age_s`` (range_m, bearing_rad
+        clockwise)."""
         out: list[tuple[float, float]] = []
         for t, pts in self._points.values():
             if now_s - t <= max_age_s:
                 out.extend(pts)
+        return out
+
+    def sectors(self, now_s: float, max_age_s: float) -> list[Sector]:
+        """The latest DISTANCE_SENSOR reading of each sensor, not older than ``max_age_s``."""
+        return [s for t, s in self._sectors.values() if now_s - t <= max_age_s]
+
+    def obstacle_points(self, now_s: float, max_age_s: float) -> list[tuple[float, float]]:
+        """Every point not older than ``max_age_s``: the scan's, and each sector reading spread
+        over its field of view (:func:`vfmav.sectors.sector_points`)."""
+        out = self.scan_points(now_s, max_age_s)
+        for s in self.sectors(now_s, max_age_s):
+            out.extend(sector_points(s))
         return out

@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
-from vfmav.guidance import Guidance, Scenario, Step, reported_state
+from vfmav.guidance import AT_REST_M_S, Blocked, Guidance, Scenario, Step, reported_state
 from vfmav.law import CREEP_MAX_S, VehicleState
 from vfmav.mavlink.autopilot import AutopilotLimits, Profile
 from vfmav.mavlink.telemetry import Pose, Telemetry
@@ -40,6 +40,8 @@ from vfmav.monitor import Monitor
 LINK_WINDOW_S = 5.0
 TIMESYNC_PERIOD_S = 1.0
 STOP_SETPOINTS = 3
+BRAKE_WAIT_S = 10.0
+"""A blocked run ends this long after the brake even if the vehicle has not come to rest."""
 RECOVER_HEALTHY_S = 1.0
 """After a fail-safe or a restart the pose must have been fresh for this long (autopilot
 time) before the guided mode is asked for again."""
@@ -180,6 +182,8 @@ class ServiceCore:
         self.may_engage = False
         """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
         self.nearest_m = math.inf
+        self.blocked: Blocked | None = None
+        """The guidance found the way blocked and the vehicle has stopped: the run ends."""
 
     # -- set-up (the shell's procedures) ----------------------------------------------------
     def begin(self, scenario: Scenario, limits: AutopilotLimits, yaw_lag_s: float) -> None:
@@ -397,12 +401,11 @@ class ServiceCore:
             return
         assert self.guidance is not None
         sc = self.scenario
-        points = (
-            self.tel.obstacle_points(pose.t_s, self.svc.obstacle_expiry_s)
-            if sc.avoidance is not None
-            else ()
-        )
-        step = self.guidance.step(t, state, points, dt)
+        expiry = self.svc.obstacle_expiry_s
+        avoid = sc.avoidance is not None
+        points = self.tel.scan_points(pose.t_s, expiry) if avoid else ()
+        sectors = self.tel.sectors(pose.t_s, expiry) if avoid else ()
+        step = self.guidance.step(t, state, points, dt, sectors)
         cmd = step.command
         stopped = bool(cmd.extra.get("creep_stopped"))
         if stopped != self.creep_stopped:
@@ -419,6 +422,16 @@ class ServiceCore:
                 self._say(logging.WARNING, f"the reference is ahead again at t = {t:.1f} s")
         self.actions.append(Setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s, step, t, state))
         self.counters.setpoints += 1
+        blocked = self.guidance.blocked
+        if blocked is not None:
+            self.mission_t = t
+            self.counters.steps += 1
+            if self.blocked is None:
+                self.blocked = blocked
+                self._say(logging.ERROR, blocked.describe())
+            if abs(state.speed_m_s) < AT_REST_M_S or t - blocked.t_s > BRAKE_WAIT_S:
+                self._finish("blocked")
+            return
         if self.monitor is not None:
             self._watch_following(pose, t, state.speed_m_s, cmd.speed_m_s, cmd.yaw_rate_rad_s)
         self.counters.steps += 1

@@ -25,7 +25,7 @@ from pathlib import Path as FsPath
 from typing import IO, Any
 
 from vfmav import metrics
-from vfmav.guidance import Scenario, build
+from vfmav.guidance import Blocked, Scenario, build
 from vfmav.mavlink import budget
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.autopilot import (
@@ -263,6 +263,10 @@ class GuidanceService:
     @property
     def not_following(self) -> list[str]:
         return self.core.not_following
+
+    @property
+    def blocked(self) -> Blocked | None:
+        return self.core.blocked
 
     @property
     def autopilot_limits(self) -> AutopilotLimits:

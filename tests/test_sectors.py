@@ -1,0 +1,170 @@
+"""Sector sensors as a user's vehicle has them (ArduPilot's proximity: eight 45-degree
+sectors): the readings fused over time, the repulsion with more than one obstacle, and the
+layouts a user will meet, through the built-in SITL reporting as ArduPilot does."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+from sitl_harness import cli
+
+from vfmav.obstacle import AvoidanceParams, repulsion
+from vfmav.sectors import Sector, SectorMap
+
+HALF = math.radians(22.5)
+
+
+def sectors(front_m: float, left_m: float = math.inf, right_m: float = math.inf) -> list[Sector]:
+    """The three front sectors of an ArduPilot proximity sensor (200 m of reach)."""
+    return [
+        Sector(0.0, HALF, front_m, 200.0),
+        Sector(-math.radians(45.0), HALF, left_m, 200.0),
+        Sector(math.radians(45.0), HALF, right_m, 200.0),
+    ]
+
+
+def world_bearings(m: SectorMap) -> list[float]:
+    return [math.degrees(b) for _, b in m.points(0.0, 0.0, 0.0)]
+
+
+# -- fusion ------------------------------------------------------------------------------------
+def test_one_reading_is_its_whole_sector() -> None:
+    m = SectorMap(3.0, 20.0)
+    m.update(0.0, 0.0, 0.0, 0.0, sectors(17.0))
+    b = world_bearings(m)
+    assert min(b) == pytest.approx(-22.5, abs=2.0) and max(b) == pytest.approx(22.5, abs=2.0)
+    assert all(r == pytest.approx(17.0, abs=0.4) for r, _ in m.points(0.0, 0.0, 0.0))
+
+
+def test_a_turn_narrows_the_arc_to_where_the_sectors_agree() -> None:
+    # GIVEN an obstacle 17 m north seen by the front sector; the sectors beside see nothing
+    m = SectorMap(3.0, 20.0)
+    m.update(0.0, 0.0, 0.0, 0.0, sectors(17.0))
+    # WHEN the vehicle has turned 20 degrees right and the front sector still sees it at 17 m
+    m.update(0.2, 0.0, 0.0, math.radians(20.0), sectors(17.0))
+    b = world_bearings(m)
+    # THEN what is left is where both readings put it: north-west of -2.5 degrees was seen
+    # free by the left sector now, east of 22.5 by the right sector before
+    assert min(b) > -4.0 and max(b) < 24.0
+    # AND the obstacle's own bearing is kept
+    assert min(abs(x) for x in b) < 2.0
+    # (one reading of the front sector alone, spread, spans -2.5 to 42.5 degrees)
+
+
+def test_the_obstacle_itself_is_never_freed_while_driving_past_it() -> None:
+    # GIVEN a point obstacle at (30, 3) and sector readings of the nearest thing in each
+    # sector (the MAVLink meaning), taken from a vehicle driving north past it
+    ox, oy = 30.0, 3.0
+    m = SectorMap(3.0, 20.0)
+    for i in range(60):
+        x = float(i)
+        rng = math.hypot(ox - x, oy)
+        bearing = math.atan2(oy, ox - x)
+        reads = []
+        for c in (-45.0, 0.0, 45.0, 90.0):
+            inside = abs(math.degrees(bearing) - c) < 22.5
+            reads.append(Sector(math.radians(c), HALF, rng if inside else math.inf, 200.0))
+        m.update(i * 0.2, x, 0.0, 0.0, reads)
+        if rng <= 20.0 and abs(bearing) < math.radians(112.5):
+            # THEN a cell within a cell's size of the obstacle is always there
+            pts = m.points(x, 0.0, 0.0)
+            near = [math.hypot(x + r * math.cos(b) - ox, r * math.sin(b) - oy) for r, b in pts]
+            assert near and min(near) < 0.75, i
+
+
+def test_cells_are_forgotten_after_the_memory() -> None:
+    m = SectorMap(1.0, 20.0)
+    m.update(0.0, 0.0, 0.0, 0.0, sectors(10.0))
+    m.update(0.5, 0.0, 0.0, 0.0, [])
+    assert m.points(0.0, 0.0, 0.0)
+    m.update(1.6, 0.0, 0.0, 0.0, [])
+    assert m.points(0.0, 0.0, 0.0) == []
+
+
+# -- more than one obstacle --------------------------------------------------------------------
+PARAMS = AvoidanceParams(k_o=10.0, d_saf_m=3.0, range_m=20.0)
+
+
+def arc(rng: float, lateral_from: float, lateral_to: float) -> list[tuple[float, float]]:
+    """Points of an obstacle face ``rng`` ahead, from one lateral offset to another (m)."""
+    n = 20
+    return [
+        (math.hypot(rng, y), math.atan2(y, rng))
+        for y in (lateral_from + (lateral_to - lateral_from) * i / n for i in range(n + 1))
+    ]
+
+
+def test_the_nearer_of_two_staggered_obstacles_acts_first() -> None:
+    near_left = arc(8.0, -4.0, -0.5)  # 8 m ahead, just left of the heading
+    far_right = arc(20.0, 0.5, 4.0)  # 12 m beyond it, just right
+    both = repulsion(near_left + far_right, PARAMS)
+    alone = repulsion(near_left, PARAMS)
+    # THEN the near one is passed on its right as if alone; the far one waits
+    assert both.side == "right" and both.lateral_force == pytest.approx(alone.lateral_force)
+
+
+def test_a_gap_between_two_obstacles_is_passed_in_its_middle() -> None:
+    left, right = arc(10.0, -15.0, -5.0), arc(10.0, 5.0, 15.0)  # a 10 m gap ahead
+    centred = repulsion(left + right, PARAMS)
+    assert centred.lateral_force == pytest.approx(0.0, abs=1e-9)
+    # a vehicle 1 m left of the middle is pushed right, toward it
+    shifted = arc(10.0, -14.0, -4.0) + arc(10.0, 6.0, 16.0)
+    assert repulsion(shifted, PARAMS).lateral_force > 0.0
+    # AND a gap too narrow to pass (under 2 d_saf) is one obstacle: passed round, not through
+    narrow = repulsion(arc(10.0, -15.0, -2.0) + arc(10.0, 2.0, 15.0), PARAMS)
+    assert abs(narrow.lateral_force) > 10.0 * PARAMS.k_o
+
+
+# -- the layouts a user will have, through the SITL's ArduPilot-style sectors ------------------
+LAYOUT = """
+name: layout
+reference:
+  mode: path
+  shape: waypoints
+  waypoints_m: [[0, 0], [200, 0]]
+  speed_m_s: 3
+  spacing_m: 0.25
+vehicle:
+  preset: ardupilot-rover
+  start: {x_m: 0, y_m: 0, heading_rad: 0, speed_m_s: 0}
+guidance: {law: vf, k: 0.4, c: 2*sqrt(0.4)}
+avoidance:
+  enabled: true
+  k_o: 10
+  d_saf_m: 3
+  scanner: {range_m: 20}
+sitl: {proximity: ardupilot}
+sim: {rate_hz: 25, duration_s: 75}
+service: {telemetry_rate_hz: 25}
+"""
+LAYOUTS = {
+    "centred on the path": [{"circle": {"centre_m": [40, 0], "radius_m": 3}}],
+    "two 12 m apart on alternate sides": [
+        {"circle": {"centre_m": [40, -2.5], "radius_m": 2}},
+        {"circle": {"centre_m": [52, 2.5], "radius_m": 2}},
+    ],
+    "a wall with a 16 m gap": [
+        {"polygon": {"vertices_m": [[40, -30], [41, -30], [41, -8], [40, -8]]}},
+        {"polygon": {"vertices_m": [[40, 8], [41, 8], [41, 30], [40, 30]]}},
+    ],
+}
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("name", list(LAYOUTS))
+def test_the_layouts_are_passed_without_collision_or_stall(name: str, tmp_path: Path) -> None:
+    doc = yaml.safe_load(LAYOUT)
+    doc["obstacles"] = LAYOUTS[name]
+    path = tmp_path / "layout.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    r = cli("demo", str(path), "--lockstep", "--json")
+    # THEN no collision, never blocked or stopped creeping, and back on the path at the end
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    assert out["collisions"] == 0 and out["min_obstacle_clearance_m"] > 3.0
+    assert out["blocked_at_s"] is None and "CREEP STOPPED" not in r.stderr
+    assert out["on_track"] and out["final_tracking_error_m"] < 1.0
