@@ -28,9 +28,9 @@ avoidance:
   enabled: true
   d_saf_m: 3
   scanner: {fov_rad: pi, beams: 181, range_m: 20}
-  # the SITL's sensor casts one ray per sector: a far reading does not say its whole sector is
-  # free, so the readings are not fused (each is spread over its sector as it comes)
-  sector_memory_s: 0
+  # the SITL's sensor casts one ray per sector: a far reading says only that its centre line
+  # is free, not its whole sector
+  sector_free: ray
 obstacles:
   - circle: {centre_m: [70, 1.5], radius_m: 5}
   - inclusion: {vertices_m: [[-30, -30], [80, -30], [80, 30], [-30, 30]]}

@@ -55,6 +55,22 @@ def test_a_turn_narrows_the_arc_to_where_the_sectors_agree() -> None:
     # (one reading of the front sector alone, spread, spans -2.5 to 42.5 degrees)
 
 
+def test_a_single_beam_sensor_frees_only_the_centre_lines() -> None:
+    # GIVEN the same two readings from a sensor with one beam per sector (free: ray)
+    m = SectorMap(3.0, 20.0, free="ray")
+    m.update(0.0, 0.0, 0.0, 0.0, sectors(17.0))
+    m.update(0.2, 0.0, 0.0, math.radians(20.0), sectors(17.0))
+    b = world_bearings(m)
+    # THEN only the cells along the left sector's centre line (-25 degrees, outside the first
+    # arc) could go: the first arc stays whole, and the second one is kept beyond it too
+    assert min(b) == pytest.approx(-22.5, abs=2.0) and max(b) == pytest.approx(42.5, abs=2.0)
+    # AND a reading beyond an arc cell on the same centre line does free it
+    m.update(0.4, 0.0, 0.0, 0.0, [Sector(0.0, HALF, 30.0, 200.0)])
+    after = world_bearings(m)
+    assert after and not any(abs(x) < 1.0 for x in after)
+    assert len(after) < len(b)
+
+
 def test_the_obstacle_itself_is_never_freed_while_driving_past_it() -> None:
     # GIVEN a point obstacle at (30, 3) and sector readings of the nearest thing in each
     # sector (the MAVLink meaning), taken from a vehicle driving north past it

@@ -271,11 +271,11 @@ class Guidance:
         self.creep_s = 0.0  # how long the vehicle has been creeping (law.CREEP_MAX_S)
         self.obstacle_side: Side = "none"  # the side the last step passed an obstacle on
         self.obstacle_seen_t = -math.inf  # when an obstacle was last in view
-        self.sector_map = SectorMap(
-            scenario.mission.avoidance.sector_memory_s, scenario.scanner.range_m
-        )
+        av = scenario.mission.avoidance
+        self.sector_map = SectorMap(av.sector_memory_s, scenario.scanner.range_m, av.sector_free)
         """The sector readings fused over time (:mod:`vfmav.sectors`)."""
         self.creep_seen = False  # obstacles were in view during this creep
+        self.creep_from_m = 0.0  # the path position where this creep began
         self.blocked: Blocked | None = None
         """Set once the way is found blocked (:meth:`_blocked`): from then on every step is a
         stop, until the run ends."""
@@ -356,14 +356,16 @@ class Guidance:
         cmd: law.Command,
         points: Sequence[tuple[float, float]],
         av: AvoidanceParams,
+        s_m: float,
     ) -> law.Command:
         """The brake the lateral repulsion lacks. The nearest point in the corridor ahead
         (``avoidance.width_m`` wide) caps the speed at the one from which the vehicle still
         stops ``avoidance.stop_margin_m`` short of it (its speed lag, then braking at its
         acceleration limit: :func:`vfmav.obstacle.safe_speed`). When the cap falls below
         :data:`CRAWL_M_S`, or a vehicle that cannot pivot has crept
-        :data:`vfmav.law.CREEP_MAX_S` without turning out, obstacles in view during the creep
-        (a trap), the way is blocked: :attr:`blocked` is set and the vehicle stopped."""
+        :data:`vfmav.law.CREEP_MAX_S` with obstacles in view during the creep (a trap, or a
+        way round it cannot find), the way is blocked: :attr:`blocked` is set and the
+        vehicle stopped."""
         seen = [p for p in points if p[0] <= av.range_m]
         self.creep_seen = bool(self.creep_s and (self.creep_seen or seen))
         hit = obstacle.in_the_way(seen, av.width_m, av.range_m) if seen else None
@@ -382,8 +384,8 @@ class Guidance:
                 cmd = dataclasses.replace(cmd, speed_m_s=cap, extra={**cmd.extra, "brake": cap})
         if not why and self.creep_s > law.CREEP_MAX_S and self.creep_seen:
             why = (
-                f"crept {law.CREEP_MAX_S:g} s without turning out, with obstacles in view "
-                "(the way round is blocked): stopped"
+                f"crept {law.CREEP_MAX_S:g} s with obstacles in view without turning toward "
+                f"its reference ({s_m - self.creep_from_m:.1f} m on along the path): stopped"
             )
         if not why:
             return cmd
@@ -456,14 +458,15 @@ class Guidance:
                 self.obstacle_side = "none"
             self.speed_state_m_s = cmd.speed_state_m_s
             self.creep_side = cmd.creep_side
+            if not self.creep_s:
+                self.creep_from_m = match.s_m  # where on the path a creep starts
             self.creep_s = self.creep_s + dt if cmd.creep_side else 0.0
             if self.blocked is not None:
                 cmd = law.brake(cmd)
             elif sc.avoidance is not None and g.form == "autopilot":
-                cmd = self._brake(t_s, cmd, obstacle_points, sc.avoidance)
-            if (
-                self.blocked is None and self.creep_s > law.CREEP_MAX_S
-            ):  # crept and did not turn: stop instead
+                cmd = self._brake(t_s, cmd, obstacle_points, sc.avoidance, match.s_m)
+            if self.blocked is None and self.creep_s > law.CREEP_MAX_S:
+                # crept and did not turn, nothing in view: stop instead
                 cmd = law.stop(cmd, self.limits, v_prev(prev, state), dt)
         elif self.law == "nlgl":
             cmd = nlgl(state, sc.path, match, self._nlgl, dt, self.limits, prev)

@@ -333,6 +333,11 @@ class AvoidanceSpec:
     """Sector readings (DISTANCE_SENSOR) are fused over this long (:mod:`vfmav.sectors`):
     each reading's arc, minus what the other recent readings saw free. 0 = each reading
     spread over its sector as it comes."""
+    sector_free: Literal["sector", "ray"] = "sector"
+    """What a sector reading says is free nearer than its range: its whole sector (the
+    MAVLink meaning; a scanning sensor behind ArduPilot's proximity library) or only its
+    centre ``ray`` (one beam per sector: rangefinders mapped to sectors, ArduPilot's SITL
+    proximity sensor). See :mod:`vfmav.sectors`."""
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,9 @@ reading saw as free (inside that reading's sector and nearer than its range) is 
 poses it is given), and the readings of the last ``memory_s`` seconds as free space; the
 points it gives the repulsion are the cells that no reading contradicts. It assumes the
 world stands still over ``memory_s``, and that a reading is the nearest thing in its whole
-sector (the MAVLink definition, and what a scanning sensor behind ArduPilot's proximity
-library reports). Bearings are positive to the right, as everywhere in :mod:`vfmav`. Pure.
+sector (``free: sector``, the MAVLink definition, and what a scanning sensor behind
+ArduPilot's proximity library reports) or, with ``free: ray``, only along its centre line.
+Bearings are positive to the right, as everywhere in :mod:`vfmav`. Pure.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import collections
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -34,6 +36,13 @@ EDGE_RAD = math.radians(1.0)
 SECTOR_POINTS = 5
 """A reading is this many points spread across the sensor's field of view at its range: the
 obstacle may be anywhere in it."""
+RAY_HALF_RAD = math.radians(2.0)
+"""With ``free: ray``, a reading sees as free only this close to its sector's centre line."""
+FreeSpace = Literal["sector", "ray"]
+"""What a reading says is free nearer than its range: its whole ``sector`` (the MAVLink
+meaning: the nearest thing in the field of view, as a scanning sensor behind ArduPilot's
+proximity library reports), or only along the sector's centre ``ray`` (a single beam per
+sector: rangefinders mapped to sectors, ArduPilot's SITL proximity sensor)."""
 READING_PERIOD_S = 0.2
 """Readings kept as free space at most this often per sector (they change slowly)."""
 
@@ -69,9 +78,10 @@ class SectorMap:
     ``memory_s``: how long a cell and a reading are kept; ``range_m``: arcs farther than this
     are not kept (the repulsion's detection radius)."""
 
-    def __init__(self, memory_s: float, range_m: float) -> None:
+    def __init__(self, memory_s: float, range_m: float, free: FreeSpace = "sector") -> None:
         self.memory_s = memory_s
         self.range_m = range_m
+        self.free = free
         self.cells: dict[tuple[int, int], float] = {}
         """Cell -> the last time an arc crossed it."""
         self._free: collections.deque[tuple[float, float, float, float, float, float]] = (
@@ -98,7 +108,8 @@ class SectorMap:
         arcs: dict[tuple[int, int], float] = {}
         for s in sectors:
             centre = heading_rad + s.bearing_rad
-            new.append((t_s, x_m, y_m, centre, s.half_fov_rad, s.free_m))
+            seen_free = s.half_fov_rad if self.free == "sector" else RAY_HALF_RAD + EDGE_RAD
+            new.append((t_s, x_m, y_m, centre, seen_free, s.free_m))
             if math.isfinite(s.range_m) and s.range_m <= self.range_m:
                 n = max(2, math.ceil(2.0 * s.half_fov_rad * s.range_m / CELL_M) + 1)
                 for a in np.linspace(centre - s.half_fov_rad, centre + s.half_fov_rad, n):
