@@ -60,6 +60,7 @@ from sitl.sensors import fence_search  # noqa: E402
 from vfmav import guidance, mission  # noqa: E402
 from vfmav.geo import Home, from_ned, to_ned  # noqa: E402
 from vfmav.identify import vehicle_block  # noqa: E402
+from vfmav.plot import draw_obstacles  # noqa: E402
 from vfmav.world import Circle, Inclusion, Obstacle, Polygon, World, obstacles_from  # noqa: E402
 
 mav = mavutil.mavlink
@@ -1057,25 +1058,6 @@ def plot_track(sc: Any, x: Any, y: Any, label: str, png: Path) -> None:
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
-
-
-def draw_obstacles(ax: Any, obs: Sequence[Obstacle]) -> None:
-    """Exclusion zones filled, the inclusion fence as its outline (east right, north up)."""
-    for o in obs:
-        if isinstance(o, Circle):
-            a = np.linspace(0.0, 2.0 * math.pi, 100)
-            ax.fill(
-                o.centre_y_m + o.radius_m * np.sin(a),
-                o.centre_x_m + o.radius_m * np.cos(a),
-                color="C3",
-                alpha=0.35,
-            )
-        else:
-            v = np.asarray([*o.vertices, o.vertices[0]])
-            if isinstance(o, Inclusion):
-                ax.plot(v[:, 1], v[:, 0], color="k", lw=1.5)
-            else:
-                ax.fill(v[:, 1], v[:, 0], color="C3", alpha=0.35)
 
 
 def plot_compare(vehicle: str, name: str, out: Path, runs: list[tuple[str, Path]]) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
+import yaml
 from pymavlink import mavutil
 
 mav = mavutil.mavlink
@@ -181,3 +182,38 @@ def demo(name: str, *extra: str) -> dict[str, Any]:
     honest = out["on_track"] and not out["not_following"]
     assert r.returncode == (0 if honest else 4), r.stderr[-3000:]
     return out
+
+
+# A car (the ArduPilot rover preset: it cannot turn where it stands) on a straight path north
+# at 3 m/s, seeing through a 20 m scanner; the obstacles are the test's.
+LAYOUT = """
+name: layout
+reference:
+  mode: path
+  shape: waypoints
+  waypoints_m: [[0, 0], [200, 0]]
+  speed_m_s: 3
+  spacing_m: 0.25
+vehicle:
+  preset: ardupilot-rover
+  start: {x_m: 0, y_m: 0, heading_rad: 0, speed_m_s: 0}
+guidance: {law: vf, k: 0.4, c: 2*sqrt(0.4)}
+avoidance:
+  enabled: true
+  k_o: 10
+  d_saf_m: 3
+  scanner: {range_m: 20}
+sitl: {proximity: ardupilot}
+sim: {rate_hz: 25, duration_s: 75}
+service: {telemetry_rate_hz: 25}
+"""
+
+
+def layout(tmp: Path, obstacles: list[dict[str, object]], **avoidance: object) -> Path:
+    """:data:`LAYOUT` with these obstacles (and avoidance settings), as a mission file."""
+    doc = yaml.safe_load(LAYOUT)
+    doc["obstacles"] = obstacles
+    doc["avoidance"].update(avoidance)
+    path = tmp / "layout.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path

@@ -8,51 +8,18 @@ import math
 from pathlib import Path
 
 import pytest
-import yaml
-from sitl_harness import cli
+from sitl_harness import cli, layout
 
 from vfmav import guidance, mission, sim
 from vfmav.obstacle import in_the_way, picture, safe_speed
 from vfmav.runlog import COLUMNS
 
-# A car (the ArduPilot rover preset: it cannot turn where it stands) on a straight path north
-# at 3 m/s, seeing through a 20 m scanner; the obstacles are the test's.
-LAYOUT = """
-name: layout
-reference:
-  mode: path
-  shape: waypoints
-  waypoints_m: [[0, 0], [200, 0]]
-  speed_m_s: 3
-  spacing_m: 0.25
-vehicle:
-  preset: ardupilot-rover
-  start: {x_m: 0, y_m: 0, heading_rad: 0, speed_m_s: 0}
-guidance: {law: vf, k: 0.4, c: 2*sqrt(0.4)}
-avoidance:
-  enabled: true
-  k_o: 10
-  d_saf_m: 3
-  scanner: {range_m: 20}
-sitl: {proximity: ardupilot}
-sim: {rate_hz: 25, duration_s: 75}
-service: {telemetry_rate_hz: 25}
-"""
 WALL = [{"polygon": {"vertices_m": [[40, -30], [41, -30], [41, 30], [40, 30]]}}]
 TRAP = [  # a U open toward the vehicle, 12 m wide and 13 m deep, the path through its bottom
     {"polygon": {"vertices_m": [[40, -6], [41, -6], [41, 6], [40, 6]]}},
     {"polygon": {"vertices_m": [[28, -7], [41, -7], [41, -6], [28, -6]]}},
     {"polygon": {"vertices_m": [[28, 6], [41, 6], [41, 7], [28, 7]]}},
 ]
-
-
-def layout(tmp: Path, obstacles: list[dict[str, object]], **avoidance: object) -> Path:
-    doc = yaml.safe_load(LAYOUT)
-    doc["obstacles"] = obstacles
-    doc["avoidance"].update(avoidance)
-    path = tmp / "layout.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
 
 
 # -- the brake's pieces ------------------------------------------------------------------------
@@ -103,10 +70,7 @@ def test_a_wall_across_the_path_blocks_the_car_before_it(tmp_path: Path) -> None
 
 def test_without_the_repulsion_the_wall_is_driven_into(tmp_path: Path) -> None:
     # the same run with avoidance off: the brake is avoidance's, so nothing stops the car
-    doc = yaml.safe_load(layout(tmp_path, WALL).read_text())
-    doc["avoidance"]["enabled"] = False
-    (tmp_path / "off.yaml").write_text(yaml.safe_dump(doc))
-    r = sim.run(guidance.build(mission.load(tmp_path / "off.yaml")))
+    r = fly(tmp_path, WALL, enabled=False)
     assert r.blocked is None and r.metrics["collisions"] >= 1
 
 

@@ -9,8 +9,7 @@ import math
 from pathlib import Path
 
 import pytest
-import yaml
-from sitl_harness import cli
+from sitl_harness import cli, layout
 
 from vfmav.obstacle import AvoidanceParams, repulsion
 from vfmav.sectors import Sector, SectorMap
@@ -136,27 +135,6 @@ def test_a_gap_between_two_obstacles_is_passed_in_its_middle() -> None:
 
 
 # -- the layouts a user will have, through the SITL's ArduPilot-style sectors ------------------
-LAYOUT = """
-name: layout
-reference:
-  mode: path
-  shape: waypoints
-  waypoints_m: [[0, 0], [200, 0]]
-  speed_m_s: 3
-  spacing_m: 0.25
-vehicle:
-  preset: ardupilot-rover
-  start: {x_m: 0, y_m: 0, heading_rad: 0, speed_m_s: 0}
-guidance: {law: vf, k: 0.4, c: 2*sqrt(0.4)}
-avoidance:
-  enabled: true
-  k_o: 10
-  d_saf_m: 3
-  scanner: {range_m: 20}
-sitl: {proximity: ardupilot}
-sim: {rate_hz: 25, duration_s: 75}
-service: {telemetry_rate_hz: 25}
-"""
 LAYOUTS = {
     "centred on the path": [{"circle": {"centre_m": [40, 0], "radius_m": 3}}],
     "two 12 m apart on alternate sides": [
@@ -173,11 +151,7 @@ LAYOUTS = {
 @pytest.mark.e2e
 @pytest.mark.parametrize("name", list(LAYOUTS))
 def test_the_layouts_are_passed_without_collision_or_stall(name: str, tmp_path: Path) -> None:
-    doc = yaml.safe_load(LAYOUT)
-    doc["obstacles"] = LAYOUTS[name]
-    path = tmp_path / "layout.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    r = cli("demo", str(path), "--lockstep", "--json")
+    r = cli("demo", str(layout(tmp_path, LAYOUTS[name])), "--lockstep", "--json")
     # THEN no collision, never blocked or stopped creeping, and back on the path at the end
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)

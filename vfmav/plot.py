@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import importlib.util
 import math
+from collections.abc import Sequence
 from pathlib import Path as FsPath
+from typing import Any
 
 import numpy as np
 
 from vfmav.guidance import Scenario
 from vfmav.runlog import RunLog
-from vfmav.world import Circle, Polygon
+from vfmav.world import Circle, Inclusion, Obstacle
 
 
 def available() -> bool:
@@ -32,18 +34,7 @@ def write(scenario: Scenario, log: RunLog, law: str, out: FsPath) -> None:
     ax_map.plot(path.y, path.x, color="0.6", lw=1.5, label="reference")
     ax_map.plot(log.column("y_m"), log.column("x_m"), color="C0", lw=1.2, label=f"vehicle ({law})")
     ax_map.plot(log.column("y_m")[:1], log.column("x_m")[:1], "o", color="C0")
-    for ob in scenario.world.obstacles:
-        if isinstance(ob, Circle):
-            a = np.linspace(0.0, 2.0 * math.pi, 200)
-            ax_map.fill(
-                ob.centre_y_m + ob.radius_m * np.sin(a),
-                ob.centre_x_m + ob.radius_m * np.cos(a),
-                color="C3",
-                alpha=0.35,
-            )
-        elif isinstance(ob, Polygon):
-            v = np.asarray(ob.vertices)
-            ax_map.fill(v[:, 1], v[:, 0], color="C3", alpha=0.35)
+    draw_obstacles(ax_map, scenario.world.obstacles)
     ax_map.set_xlabel("east y (m)")
     ax_map.set_ylabel("north x (m)")
     ax_map.set_aspect("equal", adjustable="datalim")
@@ -62,3 +53,22 @@ def write(scenario: Scenario, log: RunLog, law: str, out: FsPath) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+def draw_obstacles(ax: Any, obs: Sequence[Obstacle]) -> None:
+    """Exclusion zones filled, the inclusion fence as its outline (east right, north up)."""
+    for o in obs:
+        if isinstance(o, Circle):
+            a = np.linspace(0.0, 2.0 * math.pi, 100)
+            ax.fill(
+                o.centre_y_m + o.radius_m * np.sin(a),
+                o.centre_x_m + o.radius_m * np.cos(a),
+                color="C3",
+                alpha=0.35,
+            )
+        else:
+            v = np.asarray([*o.vertices, o.vertices[0]])
+            if isinstance(o, Inclusion):
+                ax.plot(v[:, 1], v[:, 0], color="k", lw=1.5)
+            else:
+                ax.fill(v[:, 1], v[:, 0], color="C3", alpha=0.35)
