@@ -116,6 +116,57 @@ def bench_tune() -> dict[str, Any]:
     return {"tune_rover_gain_sets_per_s": result.rate}
 
 
+def bench_sectors() -> dict[str, Any]:
+    """One guidance step with eight ArduPilot-style sector readings and a 3 m circle in view
+    (fused over 3 s, the repulsion and the brake): the avoidance's cost per pose, along a
+    drive past it at 3 m/s while weaving (the readings precomputed from the world model)."""
+    try:
+        from vfmav.sectors import Sector
+    except ImportError:  # a baseline from before the sector fusion
+        return {}
+    from vfmav.world import Circle, World
+
+    sys.path.insert(0, str(ROOT))
+    from sitl.sensors import cone_range
+
+    doc = {
+        "reference": {
+            "mode": "path",
+            "shape": "waypoints",
+            "waypoints_m": [[0, 0], [200, 0]],
+            "speed_m_s": 3,
+        },
+        "vehicle": {"preset": "ardupilot-rover"},
+        "avoidance": {"enabled": True, "d_saf_m": 3, "scanner": {"range_m": 20}},
+        "obstacles": [{"circle": {"centre_m": [40, 0], "radius_m": 3}}],
+    }
+    scen = guidance.build(mission.from_dict(doc))
+    world = World((Circle(40.0, 0.0, 3.0),))
+    half = math.radians(22.5)
+    poses, readings = [], []
+    for i in range(250):  # 10 s at 25 Hz from 20 m before the circle's edge
+        t = i / 25.0
+        x, psi = 17.0 + 1.5 * t, 0.3 * math.sin(t)
+        poses.append((t, VehicleState(x, 0.0, psi, 3.0)))
+        row = []
+        for k in range(8):
+            b = math.remainder(math.radians(45.0 * k), 2.0 * math.pi)
+            r = cone_range(world, x, 0.0, psi, b, 2.0 * half, 200.0)
+            row.append(Sector(b, half, math.inf if r is None else r, 200.0))
+        readings.append(row)
+    samples = []
+    for _ in range(3):
+        g = guidance.Guidance(scen)
+        for (t, st), row in zip(poses, readings, strict=True):
+            t0 = time.perf_counter()
+            g.step(t, st, (), 0.04, row)
+            samples.append((time.perf_counter() - t0) * 1e6)
+    return {
+        "avoid_step_8_sectors_median_us": float(np.median(samples)),
+        "avoid_step_8_sectors_p99_us": float(np.percentile(samples, 99)),
+    }
+
+
 BASELINE = "1ceb6c8"
 """The last commit before the small-computer work (sans-I/O core, streams from the mission,
 in-process lockstep): what "before" means in the table."""
@@ -136,7 +187,7 @@ GOALS: dict[str, tuple[str, float]] = {
 
 def figures() -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for part in (bench_law, bench_closest, bench_sim, bench_tune):
+    for part in (bench_law, bench_closest, bench_sim, bench_tune, bench_sectors):
         out.update(part())
     extra = ROOT / "benchmarks" / "bench_mavlink.py"
     if extra.exists():

@@ -112,7 +112,9 @@ class SectorMap:
             new.append((t_s, x_m, y_m, centre, seen_free, s.free_m))
             if math.isfinite(s.range_m) and s.range_m <= self.range_m:
                 n = max(2, math.ceil(2.0 * s.half_fov_rad * s.range_m / CELL_M) + 1)
-                for a in np.linspace(centre - s.half_fov_rad, centre + s.half_fov_rad, n):
+                step = 2.0 * s.half_fov_rad / (n - 1)
+                for i in range(n):
+                    a = centre - s.half_fov_rad + i * step
                     cx = x_m + s.range_m * math.cos(a)
                     cy = y_m + s.range_m * math.sin(a)
                     arcs[(round(cx / CELL_M), round(cy / CELL_M))] = t_s
@@ -124,11 +126,18 @@ class SectorMap:
             for k, g in zip(keys, gone.tolist(), strict=True):
                 if g:
                     del self.cells[k]
-        if arcs:
-            keys = list(arcs)
+        # a cell already kept has been checked against every reading since it was first
+        # kept and the recent ones before: crossed again, it is only refreshed
+        fresh = []
+        for k in arcs:
+            if k in self.cells:
+                self.cells[k] = t_s
+            else:
+                fresh.append(k)
+        if fresh:
             history = list(self._free) + new
-            gone = _seen_free(np.asarray(keys, float) * CELL_M, history)
-            for k, g in zip(keys, gone.tolist(), strict=True):
+            gone = _seen_free(np.asarray(fresh, float) * CELL_M, history)
+            for k, g in zip(fresh, gone.tolist(), strict=True):
                 if not g:
                     self.cells[k] = t_s
         for row, s in zip(new, sectors, strict=True):
