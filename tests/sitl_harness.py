@@ -7,8 +7,10 @@ import contextlib
 import json
 import math
 import os
+import re
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -217,3 +219,82 @@ def layout(tmp: Path, obstacles: list[dict[str, object]], **avoidance: object) -
     path = tmp / "layout.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
+
+
+# -- MAVProxy, the stock ArduPilot ground station, as a process ----------------------------
+class MavProxy:
+    """MAVProxy as a process: commands on its stdin (the interactive shell reads a pipe as
+    well as a terminal), everything it prints collected from its stdout by a thread."""
+
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        self.proc = proc
+        self.out = ""
+        self._cond = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        fd = self.proc.stdout.fileno()
+        while chunk := os.read(fd, 4096):  # partial lines too: the prompt has no newline
+            with self._cond:
+                self.out += chunk.decode(errors="replace")
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    def send(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line.encode() + b"\n")
+        self.proc.stdin.flush()
+
+    def close_stdin(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.close()
+
+    def expect(self, pattern: str, start: int = 0, timeout_s: float = 10.0) -> re.Match[str]:
+        """The first match of pattern (multiline) in the output from offset start."""
+        rx = re.compile(pattern, re.MULTILINE)
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                found = rx.search(self.out, start)
+                if found:
+                    return found
+                left = end - time.monotonic()
+                if left <= 0 or (self.proc.poll() is not None and not self._reader.is_alive()):
+                    raise AssertionError(f"MAVProxy never printed {pattern!r}:\n{self.out}")
+                self._cond.wait(min(left, 0.2))
+
+    def mark(self) -> int:
+        with self._cond:
+            return len(self.out)
+
+
+@contextlib.contextmanager
+def mavproxy(master: str, tmp: Path) -> Iterator[MavProxy]:
+    script = Path(sys.executable).with_name("mavproxy.py")
+    entry = [str(script)] if script.is_file() else ["-m", "MAVProxy.mavproxy"]
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    # HOME: MAVProxy reads and writes ~/.mavproxy, the terrain module ~/.tilecache
+    env.update(HOME=str(tmp), MPLBACKEND="Agg", PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, *entry, "--master", master, "--state-basedir", str(tmp / "state")]
+    pipe = subprocess.PIPE
+    proc = subprocess.Popen(
+        cmd, stdin=pipe, stdout=pipe, stderr=subprocess.STDOUT, cwd=tmp, env=env
+    )
+    mp = MavProxy(proc)
+    try:
+        yield mp
+    finally:
+        # EOF first: a SIGTERM alone leaves the shell blocked reading stdin
+        with contextlib.suppress(OSError):
+            mp.close_stdin()
+        for stop in (None, proc.terminate, proc.kill):
+            if stop is not None and proc.poll() is None:
+                stop()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(5)
+        mp._reader.join(5)
+        assert proc.stdout is not None
+        proc.stdout.close()

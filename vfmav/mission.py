@@ -457,6 +457,11 @@ class ServiceSpec:
     tolerance_m: float = num(1.0, 0.0, 1e6, lo_open=True)
     not_following_s: float = num(3.0, 0.5, 600.0)
     on_not_following: Literal["warn", "failsafe"] = "warn"
+    gcs_rate_hz: float = num(2.0, 0.0, 50.0)
+    """Guidance values for a ground station (NAMED_VALUE_FLOAT: xtrack, trk_err, f_fwd,
+    f_lat, f_obs, obst_m) at this rate of mission time; 0 = none."""
+    gcs_text: bool = True
+    """Phase changes, fail-safes and warnings also go to the ground station as STATUSTEXT."""
 
 
 @dataclass(frozen=True)

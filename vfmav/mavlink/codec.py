@@ -429,6 +429,31 @@ def distance_sensor_points(msg: Message) -> list[tuple[float, float]] | None:
     return None if s is None else sector_points(s)
 
 
+STATUSTEXT_CHARS = 50
+"""What one STATUSTEXT carries; a longer text goes in chunks (MAVLink 2: ``id`` and
+``chunk_seq``; the last chunk shorter than this, an empty one if the text fills them all)."""
+SEVERITY_OF_LEVEL = ((logging.CRITICAL, 2), (logging.ERROR, 3), (logging.WARNING, 4))
+"""logging level -> MAV_SEVERITY (CRITICAL, ERROR, WARNING); below WARNING it is INFO (6)."""
+
+
+def severity(level: int) -> int:
+    """The MAV_SEVERITY of a logging level."""
+    return next((sev for lvl, sev in SEVERITY_OF_LEVEL if level >= lvl), 6)
+
+
+def statustexts(codec: Codec, level: int, text: str, text_id: int) -> list[Message]:
+    """``text`` as STATUSTEXT messages of the severity of ``level``: one if it fits, else
+    chunks with ``text_id`` (1-65535) and their sequence numbers."""
+    raw = text.encode("utf-8", errors="replace")
+    sev = severity(level)
+    if len(raw) <= STATUSTEXT_CHARS:
+        return [codec.mav.statustext_encode(sev, raw, 0, 0)]
+    chunks = [raw[i : i + STATUSTEXT_CHARS] for i in range(0, len(raw), STATUSTEXT_CHARS)]
+    if len(chunks[-1]) == STATUSTEXT_CHARS:
+        chunks.append(b"")
+    return [codec.mav.statustext_encode(sev, c, text_id, n) for n, c in enumerate(chunks[:256])]
+
+
 def _setpoint_body(
     codec: Codec,
     time_boot_ms: int,

@@ -106,13 +106,22 @@ class Say:
 
 
 @dataclass(slots=True)
+class GcsValues:
+    """Guidance values for a ground station (name <= 10 characters, value), at
+    ``service.gcs_rate_hz``, stamped with the autopilot time of the pose they answer."""
+
+    t_boot_s: float
+    values: tuple[tuple[str, float], ...]
+
+
+@dataclass(slots=True)
 class Finish:
     """The run ends: stop the vehicle and shut down."""
 
     reason: str
 
 
-Action = Setpoint | Timesync | Command | Say | Finish
+Action = Setpoint | Timesync | Command | Say | GcsValues | Finish
 
 Controller = Callable[[Pose, VehicleState, float, float], Setpoint]
 """A guidance step in place of the law (``vfmav identify``'s plan): (pose, mission-frame
@@ -182,6 +191,10 @@ class ServiceCore:
         self.may_engage = False
         """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
         self.nearest_m = math.inf
+        self.gcs_t = -math.inf
+        """Mission time of the last :class:`GcsValues`."""
+        self.gcs_rate_hz = self.svc.gcs_rate_hz
+        """Their rate (lower than the mission's on a slow link)."""
         self.blocked: Blocked | None = None
         """The guidance found the way blocked and the vehicle has stopped: the run ends."""
 
@@ -196,6 +209,8 @@ class ServiceCore:
         self.monitor = Monitor(self.svc.not_following_s, limits, yaw_lag_s)
 
     def enter(self, phase: Phase) -> None:
+        if phase is not self.phase:
+            self._say(logging.INFO, f"phase {phase.value}")
         self.phase = phase
 
     @property
@@ -422,6 +437,7 @@ class ServiceCore:
                 self._say(logging.WARNING, f"the reference is ahead again at t = {t:.1f} s")
         self.actions.append(Setpoint(cmd.speed_m_s, cmd.yaw_rate_rad_s, step, t, state))
         self.counters.setpoints += 1
+        self._gcs_values(t, pose.t_s, step)
         blocked = self.guidance.blocked
         if blocked is not None:
             self.mission_t = t
@@ -441,6 +457,27 @@ class ServiceCore:
             step.match.at_end and state.speed_m_s < 0.05 and sc.trajectory is None
         ):
             self._finish("mission complete")
+
+    def _gcs_values(self, t: float, t_boot_s: float, step: Step) -> None:
+        """Every ``1 / service.gcs_rate_hz`` of mission time, the values a ground station
+        graphs: cross-track and tracking error (m), the law's forward and lateral force and
+        the obstacle's (m/s^2), and the nearest obstacle (m, when one is seen)."""
+        rate = self.gcs_rate_hz
+        if rate <= 0.0 or (t - self.gcs_t < 1.0 / rate and t >= self.gcs_t):
+            return
+        self.gcs_t = t
+        cmd = step.command
+        obs = cmd.obstacle
+        values = [
+            ("xtrack", step.match.cross_track_m),
+            ("trk_err", step.tracking_error_m),
+            ("f_fwd", cmd.force_forward),
+            ("f_lat", cmd.force_lateral),
+            ("f_obs", obs.lateral_force if obs is not None else 0.0),
+        ]
+        if obs is not None and math.isfinite(obs.nearest_m):
+            values.append(("obst_m", obs.nearest_m))
+        self.actions.append(GcsValues(t_boot_s, tuple(values)))
 
     def _watch_following(
         self, pose: Pose, t: float, speed_m_s: float, speed_cmd: float, yaw_rate_cmd: float

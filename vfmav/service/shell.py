@@ -44,6 +44,7 @@ from vfmav.service.core import (
     Action,
     Command,
     Finish,
+    GcsValues,
     Phase,
     Say,
     ServiceCore,
@@ -76,6 +77,36 @@ STREAM_GROUP = {
 RATE_STEPS_HZ = (100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 5.0)
 """The telemetry rates tried, from the one asked down, when the autopilot denies a rate."""
 UPLINK_HOUSEKEEPING_HZ = {"HEARTBEAT": 1.0, "TIMESYNC": 1.0}
+
+
+GCS_VALUES = 6
+"""NAMED_VALUE_FLOATs sent each 1 / service.gcs_rate_hz (at most; the link budget counts them)."""
+GCS_FLAG = "vfmav_gcs"
+"""A log record with this attribute set is a line for the ground station (the core's Say)."""
+
+
+class GcsText(logging.Handler):
+    """The service's own lines for the ground station: every line the core says (phase
+    changes, the mission's start and end, fail-safes, what the monitor sees) and every
+    warning and error of the service, sent as STATUSTEXT so that a ground station on the
+    autopilot's other links (it routes them) or on a router sees them."""
+
+    def __init__(self, service: GuidanceService) -> None:
+        super().__init__(logging.INFO)
+        self.service = service
+        self._busy = False
+
+    def emit(self, record: logging.LogRecord) -> None:
+        said = getattr(record, GCS_FLAG, False)
+        if self._busy or not (said or record.levelno >= logging.WARNING):
+            return
+        self._busy = True  # a line logged while sending is not sent again
+        try:
+            self.service.statustext(record.levelno, record.getMessage())
+        except Exception:  # the ground station's text must never stop the guidance
+            self.handleError(record)
+        finally:
+            self._busy = False
 
 
 class CommandError(Exception):
@@ -215,6 +246,7 @@ class GuidanceService:
         self.opt = options
         self.codec = mc.Codec(1, mc.MAV_COMP_ID_ONBOARD_COMPUTER, options.signing)
         self.parsers: dict[Peer, mc.Codec] = {}
+        self._text_id = 0  # STATUSTEXT chunk ids
         self.telemetry = Telemetry(options.target_system)
         self.commands = _Commands(self._send, self.codec)
         self.params = _Params(self._send, self.codec)
@@ -388,7 +420,11 @@ class GuidanceService:
         elif isinstance(a, Timesync):
             self._send(self.codec.mav.timesync_encode(0, a.t_ns))
         elif isinstance(a, Say):
-            log.log(a.level, "%s", a.text)
+            log.log(a.level, "%s", a.text, extra={GCS_FLAG: True})
+        elif isinstance(a, GcsValues):
+            boot_ms = int(a.t_boot_s * 1000.0) & 0xFFFFFFFF
+            for name, value in a.values:
+                self._send(self.codec.mav.named_value_float_encode(boot_ms, name.encode(), value))
         elif isinstance(a, Command):
             self._command(a)
         elif isinstance(a, Finish):
@@ -570,6 +606,9 @@ class GuidanceService:
         signed = self.opt.signing is not None
         down = dict.fromkeys(self.streams, rate)
         up = {"SET_POSITION_TARGET_LOCAL_NED": rate, **UPLINK_HOUSEKEEPING_HZ}
+        gcs = self.mission.service.gcs_rate_hz
+        if gcs > 0.0:
+            up["NAMED_VALUE_FLOAT"] = GCS_VALUES * gcs
         plan = budget.plan(down, up, capacity, signed=signed, link=self.endpoint.description)
         assert self.profile is not None
         least = max(self.profile.min_rate_hz, 2.0 / self.core.stale_s)
@@ -583,6 +622,8 @@ class GuidanceService:
         if plan.lowered:
             self.pose_rate_hz = plan.pose_rate_hz or rate
             self.core.pose_rate_hz = self.pose_rate_hz
+            if gcs > 0.0:
+                self.core.gcs_rate_hz = plan.up_rates["NAMED_VALUE_FLOAT"] / GCS_VALUES
             log.error("LINK BUDGET: %s", plan.describe())
         else:
             log.info("link budget: %s", plan.describe())
@@ -889,13 +930,16 @@ class GuidanceService:
         self.world = self.scenario.world
         await self._engage()
         await self.done.wait()
-        log.info("%s: stopping the vehicle", self.exit_reason)
+        log.info("%s: stopping the vehicle", self.exit_reason, extra={GCS_FLAG: True})
 
     async def run(self) -> str:
         """Run until the mission ends (or is cancelled); always leaves the vehicle stopped."""
         if self.opt.out is not None:
             self.tlog = (self.opt.out / f"{self.mission.name}.tlog").open("wb")
         await self.endpoint.open(self.on_data)
+        gcs = GcsText(self) if self.mission.service.gcs_text else None
+        if gcs is not None:
+            logging.getLogger("vfmav").addHandler(gcs)
         try:
             async with asyncio.TaskGroup() as tg:
                 tasks = [
@@ -914,7 +958,15 @@ class GuidanceService:
             raise
         finally:
             await self._shutdown()
+            if gcs is not None:
+                logging.getLogger("vfmav").removeHandler(gcs)
         return self.exit_reason
+
+    def statustext(self, level: int, text: str) -> None:
+        """``text`` to the ground station (STATUSTEXT, chunked when long), as ``vfmav: ...``."""
+        self._text_id = self._text_id % 65535 + 1
+        for msg in mc.statustexts(self.codec, level, f"vfmav: {text}", self._text_id):
+            self._send(msg)
 
     async def _shutdown(self) -> None:
         for task in (self._failsafe_task, self._rates_task, self._recover_task):
