@@ -19,6 +19,7 @@ from vfmav.geo import Home, to_ned
 from vfmav.mission import GuidanceSpec, Mission
 from vfmav.model import Estimate, InnerLoop, Lags, Unicycle, UnicycleState
 from vfmav.obstacle import AvoidanceParams, Side
+from vfmav.planfile import fence_obstacles
 from vfmav.reference import (
     ClosestPoint,
     Path,
@@ -110,8 +111,11 @@ def _trajectory(m: Mission) -> Trajectory:
     return Trajectory(Pose2D(r.start.x_m, r.start.y_m, r.start.heading_rad), segs)
 
 
-def build_world(m: Mission) -> World:
-    return World(obstacles_from(m.obstacles))
+def build_world(m: Mission, home: Home | None = None) -> World:
+    """The mission's obstacles, and ``reference.file``'s fence projected about ``home``
+    (``sitl.home`` when None), where its waypoints are."""
+    fence = fence_obstacles(m.reference.fence_deg, home or mission_home(m))
+    return World(obstacles_from(m.obstacles) + fence)
 
 
 def mission_home(m: Mission) -> Home:
@@ -188,7 +192,7 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         path=path,
         vehicle=vehicle,
         start=UnicycleState(s.x_m, s.y_m, s.heading_rad, s.speed_m_s),
-        world=build_world(m),
+        world=build_world(m, home),
         scanner=Scanner(sc.fov_rad, sc.beams, sc.range_m),
         gains=law.VFGains(
             k=g.k,

@@ -10,6 +10,7 @@ Unknown keys, wrong types, out-of-range values and bad expressions raise
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import types
 import typing
@@ -20,8 +21,10 @@ from typing import Any, Literal
 
 import yaml
 
-from vfmav import expr
-from vfmav.world import Polygon
+from vfmav import expr, planfile
+from vfmav.world import Inclusion, Polygon
+
+log = logging.getLogger(__name__)
 
 
 class MissionError(ValueError):
@@ -94,6 +97,13 @@ class ReferenceSpec:
     speed_m_s: float = num(0.0, 0.0, 1000.0)
     circle: CircleSpec | None = None
     spacing_m: float = num(0.5, 0.0, 100.0, lo_open=True)
+    file: str = ""
+    """A QGroundControl ``.plan`` or a QGC WPL 110 ``.waypoints`` file (relative to the
+    mission file's folder) whose waypoints become ``waypoints_deg`` and whose geofence
+    becomes obstacles (:mod:`vfmav.planfile`); mode and shape are then path and waypoints."""
+    fence_deg: tuple[planfile.Fence, ...] = field(default=(), metadata={"internal": True})
+    """The file's geofence in degrees, projected where the waypoints are
+    (:func:`vfmav.guidance.build_world`)."""
 
 
 @dataclass(frozen=True)
@@ -687,8 +697,94 @@ def from_dict(data: Mapping[str, Any], source: str = "<mission>") -> Mission:
     data = _with_preset(data)
     mission: Mission = loader.record(Mission, data, "")
     mission = dataclasses.replace(mission, source=source)
+    notes: tuple[str, ...] = ()
+    if mission.reference.file:
+        mission, notes = _with_file(mission, data["reference"], loader)
     _check(mission, loader)
+    for note in notes:  # once the mission is known good: an error stays the only line
+        log.warning("%s", note)
     return mission
+
+
+def _with_file(
+    m: Mission, given: Mapping[str, Any], loader: _Loader
+) -> tuple[Mission, tuple[str, ...]]:
+    """The mission with ``reference.file`` read in: its path as ``waypoints_deg``, its speed,
+    its fence; and the lines naming what it skipped.
+
+    The path's speed is the file's first MAV_CMD_DO_CHANGE_SPEED (the autopilot flies it),
+    else ``reference.speed_m_s`` when given, else a ``.plan``'s ``mission.cruiseSpeed``
+    (QGroundControl's planning speed, which is not sent to the vehicle)."""
+    ref = m.reference
+    if "shape" in given and ref.shape != "waypoints":
+        raise loader.fail(
+            "reference.shape", f"must be waypoints with reference.file (got {ref.shape})"
+        )
+    if "mode" in given and ref.mode != "path":
+        raise loader.fail(
+            "reference.mode",
+            f"must be path with reference.file: its waypoints are a path (got {ref.mode})",
+        )
+    for key in ("waypoints_m", "waypoints_deg", "segments", "circle"):
+        if key in given:
+            raise loader.fail(
+                f"reference.{key}", "give reference.file or the reference's own geometry, not both"
+            )
+    if m.service.anchor != "origin":
+        raise loader.fail(
+            "service.anchor",
+            "must be origin with reference.file: its positions are geographic, "
+            f"projected about the autopilot's origin (got {m.service.anchor})",
+        )
+    path = Path(m.source).parent / ref.file
+    try:
+        plan = planfile.read(path)
+    except planfile.PlanError as exc:
+        raise MissionError(exc.source, exc.where, exc.message) from None
+    except OSError as exc:
+        raise loader.fail("reference.file", f"cannot read {path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise loader.fail("reference.file", str(exc)) from None
+    notes = list(plan.notes)
+    if plan.speed_m_s is not None:
+        speed = plan.speed_m_s
+        if ref.speed_m_s > 0.0 and ref.speed_m_s != speed:
+            notes.append(
+                f"{m.source}: reference.speed_m_s: {ref.speed_m_s:g} m/s is not used: "
+                f"{path}'s {plan.speed_from} (DO_CHANGE_SPEED) sets {speed:g} m/s"
+            )
+    elif ref.speed_m_s > 0.0:
+        speed = ref.speed_m_s
+    elif plan.cruise_speed_m_s is not None:
+        speed = plan.cruise_speed_m_s
+    else:
+        raise loader.fail(
+            "reference.speed_m_s",
+            f"must be > 0: {path} sets no speed (no MAV_CMD_DO_CHANGE_SPEED)",
+        )
+    from vfmav import geo  # the start is checked against the fence as the offline build has it
+
+    h = m.sitl.home
+    home = geo.Home(h.lat_deg, h.lon_deg, h.alt_m)
+    s0 = m.vehicle.start
+    for fence, ob in zip(plan.fences, planfile.fence_obstacles(plan.fences, home), strict=True):
+        if isinstance(ob, Inclusion) and not ob.polygon.contains(s0.x_m, s0.y_m):
+            source, _, where = fence.where.rpartition(": ")
+            raise MissionError(
+                source,
+                where,
+                f"the vehicle starts outside this inclusion fence (vehicle.start at "
+                f"{s0.x_m:g}, {s0.y_m:g} m from sitl.home)",
+            )
+    ref = dataclasses.replace(
+        ref,
+        mode="path",
+        shape="waypoints",
+        waypoints_deg=plan.waypoints_deg,
+        speed_m_s=speed,
+        fence_deg=plan.fences,
+    )
+    return dataclasses.replace(m, reference=ref), tuple(notes)
 
 
 def _check(m: Mission, loader: _Loader) -> None:
