@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import vfmav
+from conftest import CONFIGS, vfmav
 from sitl_harness import cli, sitl
 
 from vfmav import guidance, mission, planfile
@@ -325,6 +325,18 @@ def test_a_plan_and_its_waypoints_file_give_the_same_path(tmp_path: Path) -> Non
     assert np.array_equal(a.path.speed, b.path.speed)
 
 
+def test_the_shipped_plan_and_waypoints_are_the_same_mission() -> None:
+    yaml = CONFIGS / "rover_plan.yaml"
+    a = guidance.build(mission.load(yaml))
+    b = guidance.build(mission.load(yaml, ["reference.file=plans/rover_square.waypoints"]))
+    assert np.allclose(a.path.x, b.path.x, atol=1e-6) and np.allclose(a.path.y, b.path.y, atol=1e-6)
+    assert a.mission.reference.speed_m_s == b.mission.reference.speed_m_s == 3.0
+    (circle,) = a.world.obstacles  # the plan's exclusion circle; the .waypoints has no fence
+    assert isinstance(circle, Circle) and circle.radius_m == 6
+    assert (circle.centre_x_m, circle.centre_y_m) == pytest.approx((25.0, 25.0), abs=0.01)
+    assert b.world.obstacles == ()
+
+
 # -- the commands ----------------------------------------------------------------------------
 def polyline_distance(x: float, y: float, pts: list[tuple[float, float]]) -> float:
     best = math.inf
@@ -350,6 +362,17 @@ def test_vfmav_sim_flies_a_plan_on_its_waypoints(tmp_path: Path) -> None:
     # on the legs, to the CSV's six digits
     assert max(polyline_distance(x, y, corners) for x, y in refs) < 1e-3
     assert refs[-1] == pytest.approx(corners[-1], abs=0.5)  # and to the end
+
+
+@pytest.mark.e2e
+def test_vfmav_demo_flies_the_shipped_plan_on_track() -> None:
+    r = vfmav("demo", str(CONFIGS / "rover_plan.yaml"), "--lockstep", "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = json.loads(r.stdout)
+    assert m["on_track"] is True and m["not_following"] == [] and m["collisions"] == 0
+    # the fence is known where the service projected the path: the circle 19 m off it
+    assert m["min_obstacle_clearance_m"] == pytest.approx(19.0, abs=0.5)
+    assert "waypoints projected about the autopilot's origin" in r.stderr
 
 
 @pytest.mark.e2e
