@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench soak faults rover real clean
+.PHONY: venv test lint browser demo bench soak faults rover real clean
 
 venv: $(STAMP)
 
@@ -18,8 +18,16 @@ lint: venv
 	$(BIN)/ruff check vfmav sitl tests benchmarks
 	$(BIN)/mypy
 
-test: lint
+test: lint browser
 	$(BIN)/python -m pytest -q
+
+# the report's test opens its page in a real headless browser: Debian's chromium
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	  echo "installing chromium (apt) for the report's browser test"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  $$SUDO apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	  { $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium; }; }
 
 demo: venv
 	$(BIN)/vfmav demo configs/paper_path_following.yaml --lockstep --out out/

@@ -147,6 +147,13 @@ def create_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true", help="print the result as one JSON object")
     _signing_arg(i)
 
+    rp = sub.add_parser(
+        "report",
+        help="one HTML page (and PNGs) of the runs a --out folder holds: map, errors, forces, "
+        "commands, metrics and the paper's claims",
+    )
+    rp.add_argument("folder", help="a --out folder of vfmav sim, run or demo")
+
     t = sub.add_parser(
         "tune",
         help="search the vf law's gains (k, c, leads) for a mission by batch simulation",
@@ -251,6 +258,7 @@ def report(metrics: dict[str, Any], as_json: bool) -> None:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from vfmav import plot, sim
+    from vfmav.report import write_scene
 
     scenario = load_mission(args.mission, args.overrides)
     out = prepare_out(args.out)
@@ -264,6 +272,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if out is not None:
         stem = f"{scenario.mission.name}_{result.law}"
         result.log.write_csv(out / f"{stem}.csv")
+        write_scene(scenario, result.law, out / f"{stem}.csv")
         log.info("wrote %s", out / f"{stem}.csv")
         if plot.available():
             plot.write(scenario, result.log, result.law, out / f"{stem}.png")
@@ -284,11 +293,13 @@ def _law_overrides(args: argparse.Namespace) -> list[str]:
 
 def _service_out(out: FsPath | None, svc: Any, law: str) -> None:
     from vfmav import plot
+    from vfmav.report import write_scene
 
     if out is None or not svc.log.rows:
         return
     stem = f"{svc.scenario.mission.name}_{law}"
     svc.log.write_csv(out / f"{stem}.csv")
+    write_scene(svc.scenario, law, out / f"{stem}.csv")
     if plot.available():
         plot.write(svc.scenario, svc.log, law, out / f"{stem}.png")
     log.info("wrote %s.csv, .png and %s.tlog in %s", stem, svc.scenario.mission.name, out)
@@ -380,6 +391,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             "blocked_at_s": svc.blocked.t_s if svc.blocked else None,
             **svc.latency_summary(),
         }
+        if out is not None:
+            stem = f"{scenario.mission.name}_{scenario.mission.guidance.law}"
+            (out / f"{stem}.json").write_text(json.dumps(m, indent=2) + "\n", encoding="utf-8")
         report(m, args.json)
     return outcome(svc, m)
 
@@ -551,8 +565,23 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from vfmav import plot
+    from vfmav import report as page
+
+    if not plot.available():
+        raise UserError("vfmav report needs matplotlib: pip install 'vfmav[plot]'")
+    try:
+        out = page.write(FsPath(args.folder))
+    except page.ReportError as exc:
+        raise UserError(str(exc)) from None
+    print(out)
+    return 0
+
+
 COMMANDS = {
     "sim": cmd_sim,
+    "report": cmd_report,
     "run": cmd_run,
     "demo": cmd_demo,
     "identify": cmd_identify,

@@ -237,6 +237,9 @@ class Step:
     reference: law.ReferencePoint
     match: ClosestPoint
     tracking_error_m: float
+    obstacle_points: tuple[tuple[float, float], ...] = ()
+    """The points (range, bearing from the nose) the step saw: scanned, and sector readings
+    as fused (the report draws them)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -482,4 +485,4 @@ class Guidance:
             while len(self.sent) > 1 and self.sent[1][0] <= t_s - g.yaw_lead_s:
                 self.sent.popleft()
         err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
-        return Step(cmd, ref, match, err)
+        return Step(cmd, ref, match, err, tuple(obstacle_points))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Iterator, Sequence
 from pathlib import Path as FsPath
@@ -50,6 +51,10 @@ _CHUNK = 1024  # rows first allocated; the ring doubles from there (up to keep)
 _FLUSH_S = 1.0  # the streamed CSV is flushed after this much row time...
 _FLUSH_ROWS = 512  # ...or this many rows, whichever comes first
 _HEADER = ",".join(COLUMNS) + "\r\n"
+SENSED_PERIOD_S = 0.5
+"""The points a step saw are kept once per this much run time (for the report's map)."""
+SENSED_KEEP = 50_000
+"""At most this many sensed points are kept (the newest)."""
 _LINE = ",".join(["{:.6g}"] * _WIDTH) + "\r\n"
 
 Array = np.ndarray[Any, np.dtype[np.float64]]
@@ -77,6 +82,11 @@ class RunLog:
         self._fh: IO[str] | None = None
         self._pending: list[str] = []
         self._flush_at = -math.inf
+        self.sensed: collections.deque[tuple[float, float, float]] = collections.deque(
+            maxlen=SENSED_KEEP
+        )
+        """(t, x, y) in the mission frame of points the steps saw, every SENSED_PERIOD_S."""
+        self._sensed_t = -math.inf
         self.streamed_to = stream_to
         if stream_to is not None:
             self._fh = stream_to.open("w", newline="", encoding="utf-8")
@@ -117,6 +127,12 @@ class RunLog:
             self._fh = None
 
     def append(self, t_s: float, state: VehicleState, step: Step, clearance_m: float) -> None:
+        if step.obstacle_points and t_s - self._sensed_t >= SENSED_PERIOD_S:
+            self._sensed_t = t_s
+            x, y, psi = state.x_m, state.y_m, state.heading_rad
+            for rng, bearing in step.obstacle_points:
+                a = psi + bearing
+                self.sensed.append((t_s, x + rng * math.cos(a), y + rng * math.sin(a)))
         c, r = step.command, step.reference
         ob = c.obstacle
         self._add(
@@ -224,7 +240,13 @@ class RunLog:
         )
 
     def write_csv(self, path: FsPath) -> None:
-        """Write the rows held (a streamed log is only closed: its file is complete)."""
+        """Write the rows held (a streamed log is only closed: its file is complete), and
+        beside them ``STEM_sensed.csv``, the sensed points kept, when there are any."""
+        if self.sensed:
+            with sensed_path(path).open("w", newline="", encoding="utf-8") as fh:
+                fh.write("t_s,x_m,y_m\r\n")
+                for t, x, y in self.sensed:
+                    fh.write(f"{t:.6g},{x:.6g},{y:.6g}\r\n")
         if self.streamed_to is not None and path.resolve() == self.streamed_to.resolve():
             self.close()
             return
@@ -232,6 +254,11 @@ class RunLog:
             fh.write(_HEADER)
             for row in self._rows:
                 fh.write(",".join(_cells(row)) + "\r\n")
+
+
+def sensed_path(run_csv: FsPath) -> FsPath:
+    """Where the sensed points of the run written to ``run_csv`` go."""
+    return run_csv.with_name(f"{run_csv.stem}_sensed.csv")
 
 
 class Rows(Sequence[tuple[float, ...]]):
