@@ -3,6 +3,8 @@ field, exit status 2, no traceback, and nothing written (``--out`` is never crea
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import subprocess
 import sys
@@ -17,13 +19,16 @@ from vfmav import mission
 
 class Bad(NamedTuple):
     """One row: a mission text (plus CLI arguments), the field the error must name right after
-    the file name ("" for none), and words the message must contain."""
+    the file name ("" for none), and words the message must contain; ``files`` are written
+    beside the mission (a ``reference.file``), and ``source`` is the file the error names."""
 
     id: str
     text: str
     field: str
     words: str
     args: tuple[str, ...] = ()
+    files: tuple[tuple[str, str | bytes], ...] = ()
+    source: str = "m.yaml"
 
 
 SIM = "sim: {duration_s: 1, rate_hz: 10}\n"
@@ -52,6 +57,340 @@ def waypoints(points: str, extra: str = "") -> str:
 
 
 TRIANGLE = "[[0, 0], [10, 0], [0, 10]]"
+
+# -- reference.file: a good .plan and .waypoints file, each row one mistake in them -----------
+LAT, LON = -35.363261, 149.165230  # sitl.home
+PLAN_YAML = "reference: {file: p.plan}\n" + SIM
+WPL_YAML = "reference: {file: p.waypoints}\n" + SIM
+
+
+def plan_item(command: int = 16, lat: object = LAT, lon: object = LON, **over: object) -> dict:
+    """A SimpleItem: a NAV_WAYPOINT at (lat, lon) unless told otherwise."""
+    item = {"type": "SimpleItem", "command": command, "frame": 3, "autoContinue": True}
+    item["params"] = [0, 0, 0, None, lat, lon, 0]
+    return {**item, **over}
+
+
+SPEED = plan_item(178, 0, 0, frame=2, params=[1, 2, -1, 0, 0, 0, 0])
+GOOD_ITEMS = [SPEED, plan_item(), plan_item(lat=LAT + 0.0002)]
+
+
+def plan(items: list | None = None, fence: dict | None = None, **top: object) -> str:
+    """A .plan's text: a DO_CHANGE_SPEED and a 22 m leg north from home, with replacements."""
+    doc: dict = {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "QGroundControl",
+        "mission": {"cruiseSpeed": 3, "items": GOOD_ITEMS if items is None else items},
+        "geoFence": {"version": 2, "polygons": [], "circles": []} if fence is None else fence,
+        "rallyPoints": {"version": 2, "points": []},
+    }
+    doc.update(top)
+    return json.dumps({k: v for k, v in doc.items() if v is not None})
+
+
+def with_mission(**over: object) -> str:
+    return plan(mission={"cruiseSpeed": 3, "items": GOOD_ITEMS, **over})
+
+
+def fence(polygons: list | None = None, circles: list | None = None) -> dict:
+    return {"version": 2, "polygons": polygons or [], "circles": circles or []}
+
+
+def bad_plan(id: str, text: str, field: str, words: str, yaml: str = PLAN_YAML) -> Bad:
+    """A row whose .plan is ``text``; the error names p.plan and ``field``."""
+    return Bad(id, yaml, field, words, files=(("p.plan", text),), source="p.plan")
+
+
+WPL_HOME = "0\t1\t0\t16\t0\t0\t0\t0\t-35.363261\t149.165230\t584\t1"
+WPL_SPEED = "1\t0\t2\t178\t1\t2\t-1\t0\t0\t0\t0\t1"
+WPL_WP1 = "2\t0\t3\t16\t0\t0\t0\t0\t-35.363261\t149.165230\t0\t1"
+WPL_WP2 = "3\t0\t3\t16\t0\t0\t0\t0\t-35.363061\t149.165230\t0\t1"
+
+
+def wpl(*rows: str, header: str = "QGC WPL 110") -> str:
+    return "\n".join([header, *rows]) + "\n"
+
+
+GOOD_WPL = (WPL_HOME, WPL_SPEED, WPL_WP1, WPL_WP2)
+
+
+def bad_wpl(id: str, text: str, field: str, words: str, yaml: str = WPL_YAML) -> Bad:
+    """A row whose .waypoints is ``text``; the error names p.waypoints and ``field``."""
+    return Bad(id, yaml, field, words, files=(("p.waypoints", text),), source="p.waypoints")
+
+
+FILE_ROWS = [
+    # -- the file itself, named from the mission -------------------------------------------
+    Bad(
+        "file_missing",
+        "reference: {file: nosuch.plan}\n" + SIM,
+        "reference.file",
+        "cannot read nosuch.plan: No such file or directory",
+    ),
+    Bad(
+        "file_of_another_kind",
+        "reference: {file: p.kml}\n" + SIM,
+        "reference.file",
+        "must end in .plan (QGroundControl) or .waypoints",
+        files=(("p.kml", "<kml/>"),),
+    ),
+    bad_plan("plan_not_utf8", b'{"fileType": "Plan\xff"}', "", "not UTF-8 text"),
+    # -- .plan: the document ---------------------------------------------------------------
+    bad_plan("plan_bad_json", '{"fileType": "Plan",\n "mission": {', "line 2", "bad JSON"),
+    bad_plan("plan_top_level_list", "[1, 2]", "", "expected a JSON object at the top level"),
+    bad_plan("plan_wrong_file_type", plan(fileType="Mission"), "fileType", 'expected "Plan"'),
+    bad_plan("plan_wrong_version", plan(version=2), "version", "only version 1 plans"),
+    bad_plan("plan_no_mission", plan(mission=None), "mission", "expected an object, got null"),
+    bad_plan("plan_no_items", plan([]), "mission.items", "no mission items"),
+    bad_plan("plan_items_not_a_list", plan(items={}), "mission.items", "expected a list"),
+    bad_plan(
+        "plan_cruise_speed_negative",
+        with_mission(cruiseSpeed=-3),
+        "mission.cruiseSpeed",
+        "must be > 0 and <= 1000 m/s (got -3)",
+    ),
+    # -- .plan: items ----------------------------------------------------------------------
+    bad_plan(
+        "plan_item_without_params",
+        plan([SPEED, {k: v for k, v in plan_item().items() if k != "params"}, plan_item()]),
+        "item 2: params",
+        "missing (param1..param7)",
+    ),
+    bad_plan(
+        "plan_item_five_params",
+        plan([SPEED, plan_item(params=[0, 0, 0, 0, LAT]), plan_item()]),
+        "item 2: params",
+        "expected a list of 7 numbers, got 5 values",
+    ),
+    bad_plan(
+        "plan_param_is_text",
+        plan([SPEED, plan_item(lat="north"), plan_item()]),
+        "item 2: params[4] (latitude)",
+        "expected a number or null, got str",
+    ),
+    bad_plan(
+        "plan_latitude_out_of_range",
+        plan([SPEED, plan_item(), plan_item(lat=91)]),
+        "item 3: params[4] (latitude)",
+        "latitude must be within -90..90 (got 91)",
+    ),
+    bad_plan(
+        "plan_longitude_out_of_range",
+        plan([SPEED, plan_item(lon=-181), plan_item()]),
+        "item 2: params[5] (longitude)",
+        "longitude must be within -180..180 (got -181)",
+    ),
+    bad_plan(
+        "plan_latitude_nan",
+        plan([SPEED, plan_item(lat=math.nan), plan_item()]),
+        "item 2: params[4] (latitude)",
+        "must be a number, not NaN or null",
+    ),
+    bad_plan(
+        "plan_longitude_null",
+        plan([SPEED, plan_item(), plan_item(lon=None)]),
+        "item 3: params[5] (longitude)",
+        "must be a number, not NaN or null",
+    ),
+    bad_plan(
+        "plan_one_waypoint",
+        plan([SPEED, plan_item(), plan_item(22)]),
+        "mission.items",
+        "at least two MAV_CMD_NAV_WAYPOINT items (got 1)",
+    ),
+    bad_plan(
+        "plan_speed_zero",
+        plan([plan_item(178, 0, 0, frame=2, params=[1, 0, -1, 0, 0, 0, 0]), *GOOD_ITEMS[1:]]),
+        "item 1: params[1] (speed)",
+        "must be > 0 and <= 1000 m/s, or -1 for no change (got 0)",
+    ),
+    bad_plan(
+        "plan_speed_too_high",
+        plan([*GOOD_ITEMS, plan_item(178, 0, 0, frame=2, params=[1, 5000, -1, 0, 0, 0, 0])]),
+        "item 4: params[1] (speed)",
+        "(got 5000)",
+    ),
+    bad_plan(
+        "plan_item_type_unknown",
+        plan([SPEED, plan_item(type="FancyItem"), plan_item()]),
+        "item 2: type",
+        "expected SimpleItem or ComplexItem, got 'FancyItem'",
+    ),
+    bad_plan(
+        "plan_command_is_text",
+        plan([SPEED, plan_item(command="16"), plan_item()]),
+        "item 2: command",
+        "expected a whole number, got str",
+    ),
+    bad_plan(
+        "plan_waypoint_in_a_local_frame",
+        plan([SPEED, plan_item(frame=1), plan_item()]),
+        "item 2: frame",
+        "a waypoint must be in a global frame (0, 3, 5, 6, 10, 11), got 1",
+    ),
+    # -- .plan: the geofence -----------------------------------------------------------------
+    bad_plan(
+        "fence_polygon_two_vertices",
+        plan(fence=fence([{"inclusion": False, "polygon": [[LAT, LON], [LAT + 1e-4, LON]]}])),
+        "geoFence.polygons[0].polygon",
+        "a polygon needs at least three vertices, got 2",
+    ),
+    bad_plan(
+        "fence_polygon_in_a_line",
+        plan(
+            fence=fence(
+                [
+                    {
+                        "inclusion": False,
+                        "polygon": [[LAT, LON], [LAT + 1e-4, LON], [LAT + 2e-4, LON]],
+                    }
+                ]
+            )
+        ),
+        "geoFence.polygons[0].polygon",
+        "the vertices enclose no area",
+    ),
+    bad_plan(
+        "fence_polygon_without_inclusion",
+        plan(fence=fence([{"polygon": [[LAT, LON], [LAT + 1e-4, LON], [LAT, LON + 1e-4]]}])),
+        "geoFence.polygons[0].inclusion",
+        "expected true or false, got null",
+    ),
+    bad_plan(
+        "fence_vertex_out_of_range",
+        plan(fence=fence([{"inclusion": True, "polygon": [[LAT, LON], [LAT, 200], [95, LON]]}])),
+        "geoFence.polygons[0].polygon[1][1] (longitude)",
+        "longitude must be within -180..180 (got 200)",
+    ),
+    bad_plan(
+        "fence_circle_radius_zero",
+        plan(
+            fence=fence(
+                circles=[{"inclusion": False, "circle": {"center": [LAT, LON], "radius": 0}}]
+            )
+        ),
+        "geoFence.circles[0].circle.radius",
+        "must be > 0 m (got 0)",
+    ),
+    bad_plan(
+        "fence_circle_radius_negative",
+        plan(
+            fence=fence(
+                circles=[{"inclusion": True, "circle": {"center": [LAT, LON], "radius": -5}}]
+            )
+        ),
+        "geoFence.circles[0].circle.radius",
+        "must be > 0 m (got -5)",
+    ),
+    bad_plan(
+        "fence_circle_without_centre",
+        plan(fence=fence(circles=[{"inclusion": False, "circle": {"radius": 5}}])),
+        "geoFence.circles[0].circle.center",
+        "expected [latitude, longitude], got null",
+    ),
+    bad_plan(
+        "fence_start_outside_inclusion",
+        plan(
+            fence=fence(
+                circles=[
+                    {"inclusion": True, "circle": {"center": [LAT + 0.001, LON], "radius": 50}}
+                ]
+            )
+        ),
+        "geoFence.circles[0]",
+        "the vehicle starts outside this inclusion fence",
+    ),
+    # -- .waypoints ------------------------------------------------------------------------
+    bad_wpl(
+        "wpl_other_version",
+        wpl(*GOOD_WPL, header="QGC WPL 120"),
+        "line 1: header",
+        "only version 110",
+    ),
+    bad_wpl(
+        "wpl_no_header",
+        wpl(*GOOD_WPL, header="waypoints"),
+        "line 1: header",
+        "expected 'QGC WPL 110'",
+    ),
+    bad_wpl("wpl_no_items", wpl(), "", "no mission items after the header"),
+    bad_wpl(
+        "wpl_eleven_columns",
+        wpl(WPL_HOME, WPL_SPEED, WPL_WP1.rsplit("\t", 1)[0], WPL_WP2),
+        "item 2",
+        "expected 12 tab-separated fields",
+    ),
+    bad_wpl(
+        "wpl_latitude_is_text",
+        wpl(WPL_HOME, WPL_SPEED, WPL_WP1.replace("-35.363261", "south"), WPL_WP2),
+        "item 2: latitude",
+        "expected a number, got 'south'",
+    ),
+    bad_wpl(
+        "wpl_command_not_whole",
+        wpl(WPL_HOME, WPL_SPEED, WPL_WP1, WPL_WP2.replace("\t16\t", "\t16.5\t")),
+        "item 3: command",
+        "expected a whole number, got '16.5'",
+    ),
+    bad_wpl(
+        "wpl_longitude_nan",
+        wpl(WPL_HOME, WPL_SPEED, WPL_WP1, WPL_WP2.replace("149.165230", "nan")),
+        "item 3: longitude",
+        "must be a number, not NaN or null",
+    ),
+    bad_wpl(
+        "wpl_latitude_out_of_range",
+        wpl(WPL_HOME, WPL_SPEED, WPL_WP1.replace("-35.363261", "-95"), WPL_WP2),
+        "item 2: latitude",
+        "latitude must be within -90..90 (got -95)",
+    ),
+    bad_wpl("wpl_one_waypoint", wpl(WPL_HOME, WPL_SPEED, WPL_WP1), "", "at least two"),
+    bad_wpl(
+        "wpl_speed_negative",
+        wpl(WPL_HOME, WPL_SPEED.replace("\t2\t", "\t-5\t"), WPL_WP1, WPL_WP2),
+        "item 1: param2 (speed)",
+        "or -1 for no change (got -5)",
+    ),
+    Bad(
+        "wpl_sets_no_speed",
+        WPL_YAML,
+        "reference.speed_m_s",
+        "p.waypoints sets no speed (no MAV_CMD_DO_CHANGE_SPEED)",
+        files=(("p.waypoints", wpl(WPL_HOME, WPL_WP1, WPL_WP2)),),
+    ),
+    # -- the mission around the file ---------------------------------------------------------
+    Bad(
+        "file_and_waypoints",
+        "reference: {file: p.plan, waypoints_m: [[0, 0], [10, 0]]}\n" + SIM,
+        "reference.waypoints_m",
+        "give reference.file or the reference's own geometry, not both",
+        files=(("p.plan", plan()),),
+    ),
+    Bad(
+        "file_with_a_circle_shape",
+        "reference: {file: p.plan, shape: circle}\n" + SIM,
+        "reference.shape",
+        "must be waypoints with reference.file (got circle)",
+        files=(("p.plan", plan()),),
+    ),
+    Bad(
+        "file_as_a_trajectory",
+        "reference: {file: p.plan, mode: trajectory}\n" + SIM,
+        "reference.mode",
+        "must be path with reference.file",
+        files=(("p.plan", plan()),),
+    ),
+    Bad(
+        "file_anchored_at_the_start",
+        PLAN_YAML + "service: {anchor: start}\n",
+        "service.anchor",
+        "must be origin with reference.file",
+        files=(("p.plan", plan()),),
+    ),
+]
+"""At least 20 rows of ``reference.file`` mistakes (issue 13)."""
+
 ROWS = [
     # -- wrong types ---------------------------------------------------------------------
     Bad("k_is_a_word", BASE + "guidance: {k: fast}\n", "guidance.k", "unknown name 'fast'"),
@@ -618,12 +957,21 @@ ROWS = [
     ),
     Bad("set_without_value", BASE, "--set", "expected dotted.key=value", ("--set", "guidance.k")),
     Bad("set_bad_value", BASE, "guidance.k", "must be > 0 (got -2)", ("--set", "guidance.k=-2")),
+    *FILE_ROWS,
 ]
 
 
-def sim(tmp_path: Path, text: str, *args: str) -> subprocess.CompletedProcess[str]:
-    """Write ``m.yaml`` into ``tmp_path`` and run ``vfmav sim m.yaml --out out`` there."""
+def sim(
+    tmp_path: Path, text: str, *args: str, files: tuple[tuple[str, str | bytes], ...] = ()
+) -> subprocess.CompletedProcess[str]:
+    """Write ``m.yaml`` (and ``files``) into ``tmp_path`` and run ``vfmav sim m.yaml --out out``
+    there."""
     (tmp_path / "m.yaml").write_text(text, encoding="utf-8")
+    for name, content in files:
+        if isinstance(content, bytes):
+            (tmp_path / name).write_bytes(content)
+        else:
+            (tmp_path / name).write_text(content, encoding="utf-8")
     return subprocess.run(
         [sys.executable, "-m", "vfmav.cli", "sim", "m.yaml", "--out", "out", *args],
         capture_output=True,
@@ -635,6 +983,7 @@ def sim(tmp_path: Path, text: str, *args: str) -> subprocess.CompletedProcess[st
 
 def test_the_table_is_large_and_its_ids_are_unique() -> None:
     assert len(ROWS) >= 35
+    assert len(FILE_ROWS) >= 20
     assert len({row.id for row in ROWS}) == len(ROWS)
 
 
@@ -653,7 +1002,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Run]:
     """Every row run once, a few at a time (each run is mostly interpreter start-up)."""
     folders = {row.id: tmp_path_factory.mktemp(row.id) for row in ROWS}
     with ThreadPoolExecutor(max_workers=(os.cpu_count() or 1) + 2) as pool:
-        done = pool.map(lambda row: sim(folders[row.id], row.text, *row.args), ROWS)
+        done = pool.map(
+            lambda row: sim(folders[row.id], row.text, *row.args, files=row.files), ROWS
+        )
         return {row.id: (folders[row.id], r) for row, r in zip(ROWS, done, strict=True)}
 
 
@@ -664,12 +1015,13 @@ def test_bad_mission_is_one_line_exit_2_and_nothing_written(runs: dict[str, Run]
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     line = lines[0]
-    head = "vfmav: error: m.yaml: " + (f"{row.field}: " if row.field else "")
+    head = f"vfmav: error: {row.source}: " + (f"{row.field}: " if row.field else "")
     assert line.startswith(head), line
     assert row.words in line, line
     assert r.returncode == 2, line
     assert r.stdout == ""
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.yaml"]  # no out/, nothing else
+    written = sorted(["m.yaml", *(name for name, _ in row.files)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == written  # no out/, nothing else
 
 
 # -- what the new checks must still let through (in-process: fast) --------------------------

@@ -760,7 +760,7 @@ def _with_file(
     else:
         raise loader.fail(
             "reference.speed_m_s",
-            f"must be > 0: {path} sets no speed (no MAV_CMD_DO_CHANGE_SPEED)",
+            f"must be given (> 0): {path} sets no speed (no MAV_CMD_DO_CHANGE_SPEED)",
         )
     from vfmav import geo  # the start is checked against the fence as the offline build has it
 

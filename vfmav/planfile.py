@@ -224,8 +224,8 @@ class _Reader:
             raise self.fail(where, f"expected an object, got {_type_name(raw)}")
         kind = raw.get("type")
         if kind == "ComplexItem":
-            name = raw.get("complexItemType", "unnamed")
-            return _Item(n, -1, -1, (), str, f"a ComplexItem ({name}) is not flown: skipped")
+            what = raw.get("complexItemType", "unnamed")
+            return _Item(n, -1, -1, (), str, f"a ComplexItem ({what}) is not flown: skipped")
         if kind != "SimpleItem":
             raise self.fail(f"{where}: type", f"expected SimpleItem or ComplexItem, got {kind!r}")
         command = self.whole(f"{where}: command", raw.get("command"))
@@ -236,18 +236,22 @@ class _Reader:
         if not isinstance(params, list) or len(params) != 7:
             got = f"{len(params)} values" if isinstance(params, list) else _type_name(params)
             raise self.fail(f"{where}: params", f"expected a list of 7 numbers, got {got}")
+        names = {4: " (latitude)", 5: " (longitude)", 6: " (altitude)"}
+
+        def name(j: int) -> str:
+            return f"params[{j}]{names.get(j, '')}"
+
         values = []
         for j, v in enumerate(params):
             if v is None:  # QGroundControl writes NaN (unset) as null
                 values.append(math.nan)
             elif isinstance(v, bool) or not isinstance(v, int | float):
                 raise self.fail(
-                    f"{where}: params[{j}]", f"expected a number or null, got {_type_name(v)}"
+                    f"{where}: {name(j)}", f"expected a number or null, got {_type_name(v)}"
                 )
             else:
                 values.append(float(v))
-        names = {4: " (latitude)", 5: " (longitude)", 6: " (altitude)"}
-        return _Item(n, command, frame, tuple(values), lambda j: f"params[{j}]{names.get(j, '')}")
+        return _Item(n, command, frame, tuple(values), name)
 
     def geofence(self, fence: object) -> list[Fence]:
         if fence is None:
