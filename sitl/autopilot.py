@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from sitl import sensors
+from sitl.missions import MissionStore
 from sitl.personality import (
     PERSONALITIES,
     PX4_OFFBOARD_STREAM_S,
@@ -174,6 +176,8 @@ class Autopilot:
         disarmed. Every other source's setpoints are ignored (with a STATUSTEXT)."""
         self._control_warned: dict[tuple[int, int], int] = {}
         self._peers_seen: set[Peer] = set()
+        self.missions = MissionStore(codec, self.send, time.monotonic)
+        """Missions, fences and rally points as uploaded (the mission protocol)."""
         self.on_setpoint: Callable[[], None] | None = None
         self.hold_start = False
         """Keep the vehicle in its start state (speed included) while time runs, until it is
@@ -296,6 +300,24 @@ class Autopilot:
             self.send(self._home(), peer)
         else:
             self._ack(msg, peer, mav.MAV_RESULT_UNSUPPORTED)
+
+    def _on_mission_count(self, msg: Any, peer: Peer) -> None:
+        self.missions.on_count(msg, peer)
+
+    def _on_mission_item_int(self, msg: Any, peer: Peer) -> None:
+        self.missions.on_item(msg, peer)
+
+    def _on_mission_request_list(self, msg: Any, peer: Peer) -> None:
+        self.missions.on_request_list(msg, peer)
+
+    def _on_mission_request_int(self, msg: Any, peer: Peer) -> None:
+        self.missions.on_request(msg, peer)
+
+    def _on_mission_request(self, msg: Any, peer: Peer) -> None:
+        self.missions.on_request(msg, peer)  # answered with MISSION_ITEM_INT, as ArduPilot does
+
+    def _on_mission_clear_all(self, msg: Any, peer: Peer) -> None:
+        self.missions.on_clear_all(msg, peer)
 
     def _on_timesync(self, msg: Any, peer: Peer) -> None:
         if int(msg.tc1) == 0:  # a request: answer with our clock (ns since boot), echo ts1
@@ -565,6 +587,7 @@ class Autopilot:
             self.state = self.vehicle.step(self.state, speed, rate, dt_s)
         self.t_us += self.dt_us
         self._check_collisions()
+        self.missions.tick()
         self.emit_due(self.t_us)
 
     def advance(self) -> None:
