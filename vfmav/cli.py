@@ -237,6 +237,15 @@ def load_mission(path: str, overrides: Sequence[str]) -> Any:
         raise UserError(f"{path}: reference: {exc}") from None
 
 
+def needs_no_autopilot_mission(scenario: Any, path: str, command: str) -> None:
+    """``reference.source: autopilot`` is a mission only an autopilot holds."""
+    if scenario.mission.reference.source == "autopilot":
+        raise UserError(
+            f"{path}: reference.source: autopilot: vfmav {command} has no autopilot mission to "
+            "download (upload it to the autopilot, or to vfmav-sitl, and fly it with vfmav run)"
+        )
+
+
 def prepare_out(out: FsPath | None) -> FsPath | None:
     if out is None:
         return None
@@ -261,6 +270,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from vfmav.report import write_scene
 
     scenario = load_mission(args.mission, args.overrides)
+    needs_no_autopilot_mission(scenario, args.mission, "sim")
     out = prepare_out(args.out)
     result = sim.run(scenario, args.law)
     metrics = {
@@ -437,6 +447,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     overrides = _law_overrides(args)
     scenario = load_mission(args.mission, overrides)
+    needs_no_autopilot_mission(scenario, args.mission, "demo")
     out = prepare_out(args.out)
     speedup = args.speedup if args.speedup is not None else 1.0
     if speedup <= 0:

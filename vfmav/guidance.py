@@ -93,6 +93,10 @@ class Scenario:
     dt_s: float
     estimate: Estimate = Estimate()
     params: GuidanceParams = field(default_factory=lambda: GuidanceParams.of(GuidanceSpec()))
+    known: World = World()
+    """Obstacles known without sensing them (the fence): the live service scans them with
+    :attr:`scanner` from each pose and adds the points to what its sensors see (offline the
+    scanner sees the whole :attr:`world`, the fence in it)."""
 
     @property
     def duration_s(self) -> float:
@@ -112,10 +116,15 @@ def _trajectory(m: Mission) -> Trajectory:
 
 
 def build_world(m: Mission, home: Home | None = None) -> World:
-    """The mission's obstacles, and ``reference.file``'s fence projected about ``home``
-    (``sitl.home`` when None), where its waypoints are."""
-    fence = fence_obstacles(m.reference.fence_deg, home or mission_home(m))
-    return World(obstacles_from(m.obstacles) + fence)
+    """The mission's obstacles, and the fence (``reference.file``'s or the autopilot's)
+    projected about ``home`` (``sitl.home`` when None), where its waypoints are."""
+    return World(obstacles_from(m.obstacles) + build_known(m, home).obstacles)
+
+
+def build_known(m: Mission, home: Home | None = None) -> World:
+    """The obstacles known without sensing them: the fence, which is not a thing a sensor
+    sees (the service scans it as if it were, :attr:`Scenario.known`)."""
+    return World(fence_obstacles(m.reference.fence_deg, home or mission_home(m)))
 
 
 def mission_home(m: Mission) -> Home:
@@ -193,6 +202,7 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         vehicle=vehicle,
         start=UnicycleState(s.x_m, s.y_m, s.heading_rad, s.speed_m_s),
         world=build_world(m, home),
+        known=build_known(m, home),
         scanner=Scanner(sc.fov_rad, sc.beams, sc.range_m),
         gains=law.VFGains(
             k=g.k,

@@ -101,7 +101,15 @@ class ReferenceSpec:
     """A QGroundControl ``.plan`` or a QGC WPL 110 ``.waypoints`` file (relative to the
     mission file's folder) whose waypoints become ``waypoints_deg`` and whose geofence
     becomes obstacles (:mod:`vfmav.planfile`); mode and shape are then path and waypoints."""
+    source: Literal["mission", "autopilot"] = "mission"
+    """``autopilot``: the path is the autopilot's own mission, downloaded at start over the
+    mission protocol (its geofence becomes obstacles, as a file's does); the YAML gives the
+    rest. The speed is the mission's first DO_CHANGE_SPEED, else ``speed_m_s``, else the
+    autopilot's cruise speed (ArduPilot's WP_SPEED). Only ``vfmav run`` has an autopilot to
+    ask; until the download, the path is a stand-in 1 m ahead of ``vehicle.start``."""
     fence_deg: tuple[planfile.Fence, ...] = field(default=(), metadata={"internal": True})
+    speed_given: bool = field(default=False, metadata={"internal": True})
+    """``source: autopilot``: the YAML gave ``speed_m_s`` (else the stand-in's is not one)."""
     """The file's geofence in degrees, projected where the waypoints are
     (:func:`vfmav.guidance.build_world`)."""
 
@@ -698,12 +706,69 @@ def from_dict(data: Mapping[str, Any], source: str = "<mission>") -> Mission:
     mission: Mission = loader.record(Mission, data, "")
     mission = dataclasses.replace(mission, source=source)
     notes: tuple[str, ...] = ()
-    if mission.reference.file:
+    if mission.reference.source == "autopilot":
+        mission = _from_autopilot(mission, data["reference"], loader)
+    elif mission.reference.file:
         mission, notes = _with_file(mission, data["reference"], loader)
     _check(mission, loader)
     for note in notes:  # once the mission is known good: an error stays the only line
         log.warning("%s", note)
     return mission
+
+
+def _from_autopilot(m: Mission, given: Mapping[str, Any], loader: _Loader) -> Mission:
+    """``reference.source: autopilot``: the checks, and the stand-in path until the download
+    (:func:`with_plan` puts the autopilot's mission in)."""
+    for key in ("file", "waypoints_m", "waypoints_deg", "segments", "circle"):
+        if key in given:
+            raise loader.fail(
+                f"reference.{key}",
+                "give reference.source: autopilot or the reference's own path, not both",
+            )
+    for key, want in (("mode", "path"), ("shape", "waypoints")):
+        if key in given and getattr(m.reference, key) != want:
+            raise loader.fail(
+                f"reference.{key}",
+                f"must be {want} with reference.source: autopilot "
+                f"(got {getattr(m.reference, key)})",
+            )
+    if m.service.anchor != "origin":
+        raise loader.fail(
+            "service.anchor",
+            "must be origin with reference.source: autopilot: its positions are geographic",
+        )
+    s0 = m.vehicle.start
+    ahead = (s0.x_m + math.cos(s0.heading_rad), s0.y_m + math.sin(s0.heading_rad))
+    ref = dataclasses.replace(
+        m.reference,
+        mode="path",
+        shape="waypoints",
+        waypoints_m=((s0.x_m, s0.y_m), ahead),
+        speed_m_s=m.reference.speed_m_s if "speed_m_s" in given else 1.0,
+        speed_given="speed_m_s" in given,
+    )
+    return dataclasses.replace(m, reference=ref)
+
+
+def with_plan(m: Mission, plan: planfile.Plan, cruise_m_s: float | None) -> Mission:
+    """``m`` with the autopilot's mission in: its waypoints, fence and speed (its first
+    DO_CHANGE_SPEED, else the YAML's ``reference.speed_m_s``, else ``cruise_m_s``). Raises
+    MissionError when none sets a speed."""
+    ref = m.reference
+    given = ref.speed_m_s if ref.speed_given else None
+    speed = plan.speed_m_s or given or cruise_m_s
+    if not speed:
+        raise MissionError(
+            plan.source,
+            "",
+            "no speed: the mission has no DO_CHANGE_SPEED, the YAML no reference.speed_m_s, "
+            "and the autopilot no cruise speed",
+        )
+    ref = dataclasses.replace(
+        ref, waypoints_m=(), waypoints_deg=plan.waypoints_deg, speed_m_s=speed,
+        fence_deg=plan.fences,
+    )  # fmt: skip
+    return dataclasses.replace(m, reference=ref)
 
 
 def _with_file(

@@ -29,6 +29,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from vfmav.geo import Home, to_ned
 from vfmav.world import Circle, Inclusion, Obstacle, Polygon
@@ -128,6 +129,62 @@ def read(path: str | Path) -> Plan:
     if suffix in PLAN_SUFFIXES:
         return _Reader(source).plan(text)
     return _Reader(source).waypoints(text)
+
+
+ITEM_FIELDS = ("param1", "param2", "param3", "param4", "x", "y", "z")
+FENCE_INCLUSION_VERTEX, FENCE_EXCLUSION_VERTEX = 5001, 5002
+FENCE_INCLUSION_CIRCLE, FENCE_EXCLUSION_CIRCLE = 5003, 5004
+FENCE_RETURN_POINT = 5000
+
+
+def from_autopilot(
+    source: str, mission: Sequence[Any], fence: Sequence[Any], home_first: bool
+) -> Plan:
+    """A :class:`Plan` from the autopilot's own lists (MISSION_ITEM_INT messages as the
+    mission protocol downloads them): the mission, read as a file's items (``home_first``:
+    item 0 is home, ArduPilot's convention), and the fence (polygon vertices 5001/5002 in
+    runs of ``param1`` vertices, circles 5003/5004 of radius ``param1``)."""
+    r = _Reader(source)
+    items = []
+    for msg in mission:
+        n = int(msg.seq)
+        if home_first and n == 0:
+            continue
+        frame = int(msg.frame)
+        scale = 1e-7 if frame in GLOBAL_FRAMES else 1.0  # MISSION_ITEM_INT: degrees * 1e7
+        params = (
+            float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
+            float(msg.x) * scale, float(msg.y) * scale, float(msg.z),
+        )  # fmt: skip
+        items.append(_Item(n, int(msg.command), frame, params, lambda j: ITEM_FIELDS[j]))
+    fences: list[Fence] = []
+    i = 0
+    while i < len(fence):
+        f = fence[i]
+        cmd, where = int(f.command), f"{source}: fence item {int(f.seq)}"
+        lat, lon = float(f.x) * 1e-7, float(f.y) * 1e-7
+        if cmd in (FENCE_INCLUSION_VERTEX, FENCE_EXCLUSION_VERTEX):
+            count = int(f.param1)
+            run = fence[i : i + count]
+            if count < 3 or len(run) < count or any(int(v.command) != cmd for v in run):
+                raise r.fail(
+                    f"fence item {int(f.seq)}: param1 (vertex count)",
+                    f"a polygon needs {count} vertices of command {cmd} from here, "
+                    f"and at least 3 (got {len(run)})",
+                )
+            vertices = tuple((float(v.x) * 1e-7, float(v.y) * 1e-7) for v in run)
+            fences.append(Fence(cmd == FENCE_INCLUSION_VERTEX, vertices, None, 0.0, where))
+            i += count
+            continue
+        if cmd in (FENCE_INCLUSION_CIRCLE, FENCE_EXCLUSION_CIRCLE):
+            if not float(f.param1) > 0.0:
+                raise r.fail(f"fence item {int(f.seq)}: param1 (radius)", "must be > 0 m")
+            inc = cmd == FENCE_INCLUSION_CIRCLE
+            fences.append(Fence(inc, (), (lat, lon), float(f.param1), where))
+        elif cmd != FENCE_RETURN_POINT:
+            r.note(f"fence item {int(f.seq)}", f"{command_name(cmd)} is not a fence: skipped")
+        i += 1
+    return r.result(items, "mission", None, fences)
 
 
 def fence_obstacles(fences: Sequence[Fence], home: Home) -> tuple[Obstacle, ...]:

@@ -420,6 +420,9 @@ class ServiceCore:
         avoid = sc.avoidance is not None
         points = self.tel.scan_points(pose.t_s, expiry) if avoid else ()
         sectors = self.tel.sectors(pose.t_s, expiry) if avoid else ()
+        if avoid and sc.known.obstacles:  # the fence: scanned as if it were seen
+            x, y, psi = state.x_m, state.y_m, state.heading_rad
+            points = [*points, *sc.scanner.points(sc.known, x, y, psi)]
         step = self.guidance.step(t, state, points, dt, sectors)
         cmd = step.command
         stopped = bool(cmd.extra.get("creep_stopped"))

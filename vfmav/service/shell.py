@@ -24,7 +24,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 from typing import IO, Any
 
-from vfmav import metrics
+from vfmav import metrics, planfile
+from vfmav import mission as mission_mod
 from vfmav.guidance import Blocked, Scenario, build
 from vfmav.mavlink import budget
 from vfmav.mavlink import codec as mc
@@ -38,6 +39,7 @@ from vfmav.mavlink.autopilot import (
     for_heartbeat,
 )
 from vfmav.mavlink.link import Endpoint, Peer
+from vfmav.mavlink.missions import MissionClient, MissionError
 from vfmav.mavlink.telemetry import Telemetry
 from vfmav.runlog import RunLog
 from vfmav.service.core import (
@@ -79,6 +81,7 @@ RATE_STEPS_HZ = (100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 5.0)
 UPLINK_HOUSEKEEPING_HZ = {"HEARTBEAT": 1.0, "TIMESYNC": 1.0}
 
 
+MISSION_REPLIES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK")
 GCS_VALUES = 6
 """NAMED_VALUE_FLOATs sent each 1 / service.gcs_rate_hz (at most; the link budget counts them)."""
 GCS_FLAG = "vfmav_gcs"
@@ -250,6 +253,7 @@ class GuidanceService:
         self.telemetry = Telemetry(options.target_system)
         self.commands = _Commands(self._send, self.codec)
         self.params = _Params(self._send, self.codec)
+        self.missions = MissionClient(self._send, self.codec)
         svc = self.mission.service
         stale_s = options.stale_pose_s if options.stale_pose_s is not None else svc.stale_pose_s
         self.core = ServiceCore(scenario, self.telemetry, stale_s, options.time_scale)
@@ -362,6 +366,8 @@ class GuidanceService:
             self.commands.on_ack(msg)
         elif kind == "PARAM_VALUE" and from_autopilot:
             self.params.on_value(msg)
+        elif kind in MISSION_REPLIES and from_autopilot:
+            self.missions.on_message(msg)
         elif kind == "TIMESYNC" and tel.loop_delay_s is not None:
             core.loop_delay(tel.loop_delay_s, self._wall_clock())
         if tel.restarted:
@@ -707,8 +713,46 @@ class GuidanceService:
                     self.target[0], self.target[1], group, round(rate), 1
                 )
             )
+        if initial and self.mission.reference.source == "autopilot":
+            await self._download_mission()
         if initial and self.mission.reference.waypoints_deg:
             await self._get_home()
+
+    async def _download_mission(self) -> None:
+        """``reference.source: autopilot``: the autopilot's mission and fence, downloaded over
+        the mission protocol, become the path and obstacles; what cannot be flown is named."""
+        assert self.profile is not None
+        try:
+            items = await self.missions.download(self.target, mav.MAV_MISSION_TYPE_MISSION)
+            fence = await self.missions.download(self.target, mav.MAV_MISSION_TYPE_FENCE)
+        except MissionError as exc:
+            raise ServiceError(str(exc)) from None
+        where = "the autopilot's mission"
+        try:
+            plan = planfile.from_autopilot(
+                where, items, fence, home_first=self.profile.name == "ardupilot"
+            )
+        except planfile.PlanError as exc:
+            raise ServiceError(str(exc)) from None
+        cruise = None
+        if plan.speed_m_s is None and not self.mission.reference.speed_given:
+            values = await self.params.read(self.target, ["WP_SPEED"], PARAM_TIMEOUT_S)
+            cruise = values.get("WP_SPEED")
+        try:
+            self.mission = mission_mod.with_plan(self.mission, plan, cruise)
+        except mission_mod.MissionError as exc:
+            raise ServiceError(str(exc)) from None
+        log.info(
+            "%s: %d items, %d waypoints at %g m/s; fence: %d items, %d zones",
+            where,
+            len(items),
+            len(plan.waypoints_deg),
+            self.mission.reference.speed_m_s,
+            len(fence),
+            len(plan.fences),
+        )
+        for note in plan.notes:
+            log.warning("%s", note)
 
     async def _read_limits(self) -> None:
         """Read what the autopilot allows; plan with it where the mission asks for more (one
