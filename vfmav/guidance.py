@@ -292,6 +292,7 @@ class Guidance:
         self.sector_map = SectorMap(av.sector_memory_s, scenario.scanner.range_m, av.sector_free)
         """The sector readings fused over time (:mod:`vfmav.sectors`)."""
         self.creep_seen = False  # obstacles were in view during this creep
+        self._no_creep = dataclasses.replace(scenario.gains, creep_speed_m_s=0.0)
         self.creep_from_m = 0.0  # the path position where this creep began
         self.blocked: Blocked | None = None
         """Set once the way is found blocked (:meth:`_blocked`): from then on every step is a
@@ -455,10 +456,13 @@ class Guidance:
                     law_ref = self.held(law_ref, state)
         prev = self.previous_speed_m_s
         if self.law == "vf":
+            # past the end of an open path a car that cannot pivot does not creep round to
+            # come back to it (a loop of some metres for an overshoot of tens of cm): it stops
+            gains = self._no_creep if traj is None and match.at_end else sc.gains
             cmd = law.guide(
                 law_state,
                 law_ref,
-                sc.gains,
+                gains,
                 dt,
                 self.limits,
                 obstacle_points,

@@ -725,8 +725,11 @@ class GuidanceService:
         try:
             items = await self.missions.download(self.target, mav.MAV_MISSION_TYPE_MISSION)
             fence = await self.missions.download(self.target, mav.MAV_MISSION_TYPE_FENCE)
+            rally = await self.missions.download(self.target, mav.MAV_MISSION_TYPE_RALLY)
         except MissionError as exc:
             raise ServiceError(str(exc)) from None
+        if rally:
+            log.warning("the autopilot's rally points (%d): not flown: skipped", len(rally))
         where = "the autopilot's mission"
         try:
             plan = planfile.from_autopilot(
