@@ -160,7 +160,12 @@ def test_demo_with_a_signing_key_flies(tmp_path: Path) -> None:
     assert m["duration_s"] == pytest.approx(20.0, abs=0.1)
     assert m["max_cross_track_m"] < 0.5
     assert "(signing: 0 unsigned, 0 bad signature, 0 replayed)" in r.stderr
-    assert re.search(r"\d+ setpoints, 0 ignored, 0 bad frames", r.stderr), r.stderr[-2000:]
+    sent = re.search(r"(\d+) setpoints, (\d+) ignored, 0 bad frames", r.stderr)
+    assert sent, r.stderr[-2000:]
+    # signing rejected no frame; Rover ignores a setpoint that arrives while it is not armed
+    # in GUIDED, and on a loaded machine a lockstep time-out can let one stop setpoint land
+    # there (1 ignored after 1 time-out, seen twice in many runs): never more than a few
+    assert int(sent[2]) <= 2 < int(sent[1]), r.stderr[-2000:]
     assert (tmp_path / "signing.key.timestamp").exists()
 
 
