@@ -52,7 +52,6 @@ class MissionStore:
             mav.MAV_MISSION_TYPE_RALLY: [],
         }
         self.upload: Upload | None = None
-        self.uploads_done = 0
 
     # -- upload -----------------------------------------------------------------------------
     def on_count(self, msg: Any, peer: Any) -> None:
@@ -87,7 +86,6 @@ class MissionStore:
             return
         self.lists[kind] = up.items
         self.upload = None
-        self.uploads_done += 1
         self._ack(up.source, peer, kind, mav.MAV_MISSION_ACCEPTED)
         log.info("stored %d items of mission type %d", len(up.items), kind)
 

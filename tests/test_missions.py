@@ -90,11 +90,7 @@ def test_mavproxy_loads_a_mission_and_a_fence_that_the_service_reads_back(tmp_pa
         assert download(s.tcp(), mav.MAV_MISSION_TYPE_RALLY) == []
 
 
-@pytest.mark.e2e
-def test_a_download_from_nobody_fails_in_one_line(tmp_path: Path) -> None:
-    with sitl("--speedup", "1") as s:
-        m = connect(s.tcp())
-        client = MissionClient(lambda msg: None, mc.Codec(255, 190))  # its requests go nowhere
-        with pytest.raises(MissionError, match="no MISSION_COUNT for the mission after 2"):
-            asyncio.run(client.download((1, 1), mav.MAV_MISSION_TYPE_MISSION, 0.1, 2))
-        m.close()
+def test_a_download_from_nobody_fails_in_one_line() -> None:
+    client = MissionClient(lambda msg: None, mc.Codec(255, 190))  # its requests go nowhere
+    with pytest.raises(MissionError, match="no MISSION_COUNT for the mission after 2"):
+        asyncio.run(client.download((1, 1), mav.MAV_MISSION_TYPE_MISSION, 0.1, 2))

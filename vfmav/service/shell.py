@@ -739,7 +739,8 @@ class GuidanceService:
             raise ServiceError(str(exc)) from None
         cruise = None
         if plan.speed_m_s is None and not self.mission.reference.speed_given:
-            values = await self.params.read(self.target, ["WP_SPEED"], PARAM_TIMEOUT_S)
+            timeout = PARAM_TIMEOUT_S / self.opt.time_scale
+            values = await self.params.read(self.target, ["WP_SPEED"], timeout)
             cruise = values.get("WP_SPEED")
         try:
             self.mission = mission_mod.with_plan(self.mission, plan, cruise)
