@@ -187,8 +187,63 @@ class _MAVLink(mavlink2.MAVLink):  # type: ignore[misc]  # pymavlink is untyped
         return True
 
 
+@dataclass(frozen=True, slots=True)
+class _Plain:
+    """A message of fixed-size scalar fields only (no array, no string): how it is laid out
+    on the wire, from pymavlink's generated class."""
+
+    cls: Any
+    unpack: Any  # struct.Struct.unpack of the whole (zero-extended) payload
+    pack: Any  # struct.Struct.pack
+    size: int
+    extra: bytes  # the CRC extra byte
+    orders: tuple[int, ...] | None  # wire position of each constructor argument (None: same)
+    wire_names: tuple[str, ...]
+
+
+def _plain_messages() -> dict[int, _Plain]:
+    out = {}
+    for msg_id, cls in mavlink2.mavlink_map.items():
+        fmt = cls.unpacker.format
+        if sum(cls.lengths) != len(cls.lengths) or "s" in fmt or "c" in fmt:
+            continue
+        orders = tuple(cls.orders)
+        out[msg_id] = _Plain(
+            cls,
+            cls.unpacker.unpack,
+            cls.unpacker.pack,
+            cls.unpacker.size,
+            bytes((cls.crc_extra,)),
+            None if orders == tuple(range(len(orders))) else orders,
+            tuple(cls.ordered_fieldnames),
+        )
+    return out
+
+
+PLAIN = _plain_messages()
+"""Every message of the dialect made of scalar fields only (HEARTBEAT, ATTITUDE,
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG, ...):
+what :class:`Codec` reads and writes itself on an unsigned link (see :meth:`Codec.feed`)."""
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+try:  # pymavlink's own CRC (fastcrc is a dependency of pymavlink >= 2.4.41)
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # an older pymavlink: its pure-Python X.25 CRC, the same function
+
+    def _crc16(data: bytes) -> int:  # type: ignore[misc]  # same function, other source
+        return int(mavlink2.x25crc(data).crc)
+
+
 class Codec:
-    """Bytes in, messages out; messages in, bytes out. One instance per local identity."""
+    """Bytes in, messages out; messages in, bytes out. One instance per local identity.
+
+    On an unsigned link a whole MAVLink 2 frame of a :data:`PLAIN` message is framed, checked
+    (CRC with its extra byte) and unpacked here, into the same pymavlink message object
+    pymavlink's parser would give, and such messages are packed here too: the same bytes
+    pymavlink writes, with a fraction of the work. Every other whole frame goes to pymavlink's
+    parser, and so does every byte of a feed from the first unusual one (garbage, a MAVLink 1
+    frame, a signed one, a bad CRC), which counts what it rejects as before; the start of a
+    frame cut off at the end of a feed is kept for the next (tests/test_codec_fast.py holds
+    both ways to pymavlink's)."""
 
     def __init__(self, system_id: int, component_id: int, signing: Signing | None = None) -> None:
         self.mav = _MAVLink(None, srcSystem=system_id, srcComponent=component_id)
@@ -198,6 +253,8 @@ class Codec:
         self._session = signing.session if signing is not None else None
         if self._session is not None:
             self.mav.signing = self._session.state
+        self._tail = b""
+        """The start of a plain frame cut off at the end of the last bytes fed."""
 
     @property
     def system_id(self) -> int:
@@ -210,6 +267,54 @@ class Codec:
     def feed(self, data: bytes) -> list[Message]:
         """Parse bytes; return complete valid messages (bad frames are counted, not raised)."""
         self.stats.bytes_in += len(data)
+        mav = self.mav
+        if self._session is not None or mav.buf:  # signing, or pymavlink holds a partial frame
+            return self._parse(data)
+        if type(data) is not bytes:  # a bytearray or memoryview: the frames keep copies
+            data = bytes(data)
+        if self._tail:
+            data, self._tail = self._tail + data, b""
+        out: list[Message] = []
+        i, n = 0, len(data)
+        while i + 12 <= n and data[i] == 0xFD and not data[i + 2]:  # v2, unsigned
+            end = i + 12 + data[i + 1]
+            if end > n:
+                break
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            plain = PLAIN.get(msg_id)
+            if plain is None:  # a whole frame pymavlink reads (arrays, strings)
+                out.extend(self._parse(data[i:end]))
+                i = end
+                continue
+            frame = data[i:end]
+            crc = _crc16(plain.extra, _crc16(frame[1:-2], 0xFFFF))
+            if crc != frame[-2] | frame[-1] << 8:
+                break  # pymavlink's parser counts it and finds the next frame
+            payload = frame[10:-2]
+            if len(payload) < plain.size:  # MAVLink 2 trims trailing zeros
+                payload += bytes(plain.size - len(payload))
+            t = plain.unpack(payload[: plain.size])
+            m = plain.cls(*t) if plain.orders is None else plain.cls(*[t[k] for k in plain.orders])
+            m._msgbuf = bytearray(frame)
+            m._payload = frame[6:-2]  # as pymavlink's decode has it (from the component id)
+            m._crc = crc
+            m._header = mavlink2.MAVLink_header(
+                msg_id, 0, frame[3], frame[1], frame[4], frame[5], frame[6]
+            )
+            out.append(m)
+            self.stats.messages += 1
+            i = end
+        if i < n:
+            rest = data[i:] if i else data
+            unsigned_v2 = rest[0] == 0xFD and (len(rest) < 3 or not rest[2])
+            if unsigned_v2 and len(rest) < (12 + rest[1] if len(rest) > 1 else 12):
+                self._tail = bytes(rest)  # cut off: the rest of it comes with the next bytes
+                return out
+            out.extend(self._parse(rest))
+        return out
+
+    def _parse(self, data: bytes) -> list[Message]:
+        """pymavlink's parser (robust: bad frames are counted and skipped)."""
         try:
             msgs = self.mav.parse_buffer(data) or []
         except (mavlink2.MAVError, ValueError, IndexError, TypeError, OverflowError) as exc:
@@ -279,10 +384,35 @@ class Codec:
         :class:`Signing`)."""
         if self._session is not None:
             self._session.before_sign()
-        buf: bytes = msg.pack(self.mav)
+            buf: bytes = msg.pack(self.mav)
+        else:
+            plain = PLAIN.get(msg.get_msgId())
+            buf = msg.pack(self.mav) if plain is None else self._pack(msg, plain)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.mav.total_packets_sent += 1
         self.stats.bytes_out += len(buf)
+        return buf
+
+    def _pack(self, msg: Message, plain: _Plain) -> bytes:
+        """As pymavlink's ``pack`` writes an unsigned MAVLink 2 frame (trailing zeros of the
+        payload trimmed, one byte kept)."""
+        mav = self.mav
+        payload = plain.pack(*[getattr(msg, name) for name in plain.wire_names])
+        payload = payload.rstrip(b"\x00") or b"\x00"
+        msg_id = msg.get_msgId()
+        head = _HEADER_V2.pack(
+            0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+            msg_id & 0xFFFF, msg_id >> 16,
+        )  # fmt: skip
+        body = head + payload
+        crc = _crc16(plain.extra, _crc16(body[1:], 0xFFFF))
+        buf = body + crc.to_bytes(2, "little")
+        msg._header = mavlink2.MAVLink_header(
+            msg_id, 0, 0, len(payload), mav.seq, mav.srcSystem, mav.srcComponent
+        )
+        msg._payload = payload
+        msg._crc = crc
+        msg._msgbuf = bytearray(buf)
         return buf
 
 
