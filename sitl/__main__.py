@@ -2,7 +2,9 @@
 
 Prints one JSON line on stdout when its endpoints are open
 (``{"event": "listening", "endpoints": [...]}``, with the real ports when 0 was asked) and
-logs to stderr. Bad input is one line on stderr and exit status 2.
+logs to stderr. Bad input is one line on stderr and exit status 2. With ``--fleet
+FLEET.yaml`` it runs a fleet (:mod:`sitl.fleet`); its line also lists the vehicles
+(``"vehicles": [{"name", "sysid", "endpoint"}, ...]``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from collections.abc import Sequence
 from sitl.autopilot import Autopilot, config_from
 from sitl.faults import LinkFaults
 from sitl.server import Pacing, SitlServer
+from sitl.server import UserError as UserError  # bad input (also vfmav.demo's)
 from sitl.worldfile import load_world
 from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
@@ -37,13 +40,17 @@ def create_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--mission", help="mission YAML: vehicle start, obstacles, sitl block")
     src.add_argument("--world", help="world YAML (vehicle, obstacles, sitl; no reference)")
+    src.add_argument(
+        "--fleet", help="fleet YAML: several vehicles (and moving obstacles) in one SITL"
+    )
     p.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="dotted.key=value",
-        help="override a mission field",
+        help="override a mission field (with --fleet: a fleet field, or one of every "
+        "vehicle's missions)",
     )
     p.add_argument("--home", help="LAT,LON,ALT[,YAW_DEG]: geodetic origin (and heading)")
     p.add_argument(
@@ -71,7 +78,15 @@ def create_parser() -> argparse.ArgumentParser:
         help="loss=P,delay_ms=D,jitter_ms=J,duplicate=P,reorder=P,corrupt=P",
     )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated s")
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
+    p.add_argument("--sysid", type=int, help="MAVLink system id (default 1)")
+    p.add_argument(
+        "--fleet-base-port",
+        type=int,
+        default=0,
+        metavar="P",
+        help="--fleet: TCP ports P, P+1, ... on 127.0.0.1 (endpoint each) or P (one); "
+        "default 0: ephemeral ports",
+    )
     p.add_argument(
         "--autopilot",
         choices=["ardupilot", "px4"],
@@ -88,10 +103,6 @@ def create_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("-v", "--verbose", action="store_true")
     return p
-
-
-class UserError(Exception):
-    pass
 
 
 def _home(text: str | None) -> tuple[Home | None, float | None]:
@@ -124,12 +135,15 @@ def load(args: argparse.Namespace) -> Autopilot:
             m = mission_mod.load(path, args.overrides)
     except mission_mod.MissionError as exc:
         raise UserError(str(exc)) from None
-    if not 1 <= args.sysid <= 255:
-        raise UserError(f"--sysid {args.sysid}: must be 1..255")
+    if args.fleet_base_port:
+        raise UserError("--fleet-base-port is for --fleet")
+    sysid = 1 if args.sysid is None else args.sysid
+    if not 1 <= sysid <= 255:
+        raise UserError(f"--sysid {sysid}: must be 1..255")
     if args.speedup <= 0:
         raise UserError(f"--speedup {args.speedup}: must be > 0")
     home, yaw = _home(args.home)
-    cfg = config_from(m, home, yaw, args.sysid, args.autopilot)
+    cfg = config_from(m, home, yaw, sysid, args.autopilot)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
     signing = None
@@ -138,7 +152,7 @@ def load(args: argparse.Namespace) -> Autopilot:
             signing = mc.Signing.from_key_file(args.signing_key)
         except KeyFileError as exc:
             raise UserError(f"--signing-key {exc}") from None
-    return Autopilot(cfg, mc.Codec(args.sysid, mc.MAV_COMP_ID_AUTOPILOT1, signing))
+    return Autopilot(cfg, mc.Codec(sysid, mc.MAV_COMP_ID_AUTOPILOT1, signing))
 
 
 async def open_server(args: argparse.Namespace, ap: Autopilot) -> SitlServer:
@@ -204,6 +218,19 @@ async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
     return 0
 
 
+async def serve_fleet(args: argparse.Namespace) -> int:
+    from sitl.fleet import open_fleet_server, run_fleet_server
+
+    server = await open_fleet_server(args)
+    print(json.dumps(server.listening()), flush=True)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, server.stopped.set)
+    await run_fleet_server(server)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = create_parser().parse_args(argv)
     logging.basicConfig(
@@ -212,6 +239,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     try:
+        if args.fleet:
+            from sitl.fleet import load_fleet
+
+            load_fleet(args)  # bad input is said before anything opens
+            return asyncio.run(serve_fleet(args))
         ap = load(args)
         return asyncio.run(serve(args, ap))
     except UserError as exc:

@@ -4,8 +4,12 @@ personality, a PX4-rover-like) MAVLink vehicle; :mod:`sitl.personality` says how
 :class:`Autopilot` owns simulated time (integer microseconds), the vehicle (the core's
 :class:`~vfmav.model.Unicycle`), the world, the mode and arming state, the telemetry
 schedule and the parameters. ``handle(msg, peer)`` takes one decoded message; ``step()``
-advances physics one period and queues what is due. Everything it wants to send is put in
-:attr:`outbox` as ``(message, peer or None for everyone)``; the server does the I/O.
+advances physics one period and queues what is due (``move()`` then ``settle()``, which a
+fleet calls apart so that every vehicle has moved before any senses). Everything it wants
+to send is put in :attr:`outbox` as ``(message, peer or None for everyone)``; the server
+does the I/O. Its :attr:`world` is the mission's at the present time (moving obstacles
+moved); :attr:`bodies`, when set, adds other bodies (a fleet's other vehicles) to what its
+sensors see.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
 from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
 from vfmav.model import Estimate, Unicycle, UnicycleState, measure
-from vfmav.world import World, obstacles_from
+from vfmav.world import Circle, World, obstacles_from
 
 log = logging.getLogger(__name__)
 mav = mc.mav
@@ -69,7 +73,7 @@ DEFAULT_INTERVAL_US = {
     "HOME_POSITION": 0,
     "GPS_GLOBAL_ORIGIN": 0,
     "DISTANCE_SENSOR": 100_000,
-    "OBSTACLE_DISTANCE": 100_000,
+    "OBSTACLE_DISTANCE": 100_000,  # when asked for (sitl.obstacle_distance.rate_hz)
 }
 ORDER = (
     "HEARTBEAT",
@@ -121,6 +125,10 @@ class VehicleConfig:
 
 
 Outgoing = tuple[Any, Peer | None]
+Measured = tuple[float, float, float, float, float]
+"""The reported x, y, vx, vy (m, m/s) and heading (rad)."""
+Bodies = Callable[["Autopilot", float], tuple[Circle, ...]]
+"""Other bodies the vehicle's sensors see within a range (m) of it, at its present time."""
 
 
 class Autopilot:
@@ -132,8 +140,11 @@ class Autopilot:
         self.t_us = 0
         self.state = cfg.start
         self.vehicle = cfg.vehicle
+        self._exact_for: Unicycle | None = None
+        self._exact = False
         self.noise = cfg.estimate
         self._noise_at: tuple[int, tuple[float, ...]] = (-1, ())
+        self._measured: tuple[int, UnicycleState, Estimate, Measured] | None = None
         self.persona = PERSONALITIES[cfg.autopilot]()
         self.guided_timeout_s = self.persona.guided_timeout_s or cfg.guided_timeout_s
         self.params: dict[str, Param] = self.persona.params
@@ -146,12 +157,23 @@ class Autopilot:
         self._stream_last_us: int | None = None
         self._text_warned: dict[str, int] = {}
         self.timed_out = False
+        self.world = cfg.world
+        """The world at the present time: ``cfg.world`` moved to it when anything moves (for
+        the sensors and the collisions)."""
+        self._world_moves = cfg.world.moving
+        self.bodies: Bodies | None = None
+        """Set by a fleet: the other vehicles as circles, which the sensors see too (they
+        collide by the fleet's rule, not as obstacles)."""
         self.colliding = [False] * len(cfg.world.obstacles)
         self.collisions = 0
         self.avoid_enable = 3.0  # ArduPilot Rover's AVOID_ENABLE default
-        self.interval_us = {k: v for k, v in DEFAULT_INTERVAL_US.items()}
-        for name, spec_rate in (("OBSTACLE_DISTANCE", cfg.scan.rate_hz),):
-            self.interval_us[name] = round(1e6 / spec_rate)
+        self.default_interval_us = dict(DEFAULT_INTERVAL_US)
+        """Each stream's rate when asked for at its default (interval 0)."""
+        self.default_interval_us["OBSTACLE_DISTANCE"] = round(1e6 / cfg.scan.rate_hz)
+        self.interval_us = dict(self.default_interval_us)
+        # no autopilot streams OBSTACLE_DISTANCE unasked (ArduPilot has none at all): the scan
+        # and its ray casts only once a client asks for it (vfmav run does when avoiding)
+        self.interval_us["OBSTACLE_DISTANCE"] = 0
         if cfg.distance_sensors:
             self.interval_us["DISTANCE_SENSOR"] = round(
                 1e6 / max(s.rate_hz for s in cfg.distance_sensors)
@@ -236,10 +258,14 @@ class Autopilot:
         self.send(self._home())
 
     # -- inputs -----------------------------------------------------------------------------
-    def handle(self, msg: Any, peer: Peer) -> None:
-        if peer not in self._peers_seen:  # a new link hears who we are at once, not within 1 s
+    def greet(self, peer: Peer) -> None:
+        """A new link hears who we are at once, not within 1 s."""
+        if peer not in self._peers_seen:
             self._peers_seen.add(peer)
             self.send(self._telemetry("HEARTBEAT")[0], peer)
+
+    def handle(self, msg: Any, peer: Peer) -> None:
+        self.greet(peer)
         kind = msg.get_type()
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.cfg.system_id):
@@ -482,7 +508,7 @@ class Autopilot:
         if interval_us < 0:
             self.interval_us[name] = -1
         elif interval_us == 0:
-            self.interval_us[name] = DEFAULT_INTERVAL_US[name]
+            self.interval_us[name] = self.default_interval_us[name]
             self.next_due[name] = self.t_us
             self._next_any = min(self._next_any, self.t_us)
         else:
@@ -579,44 +605,68 @@ class Autopilot:
     # -- time -------------------------------------------------------------------------------
     def step(self) -> None:
         """Advance one physics period, then queue the telemetry that is due."""
-        dt_s = self.dt_us / 1e6
+        self.move()
+        self.settle()
+
+    def move(self, n: int = 1) -> None:
+        """Physics over ``n`` periods (more than one only as :meth:`mergeable_steps` allows:
+        one exact step of ``n`` periods), the clock and the world with it."""
         speed, rate = self._command()
-        if self.hold_start and self.guided_active:
-            self.hold_start = False
-        if not self.hold_start:
-            self.state = self.vehicle.step(self.state, speed, rate, dt_s)
-        self.t_us += self.dt_us
-        self._check_collisions()
-        self.missions.tick()
+        if n == 1:
+            if self.hold_start and self.guided_active:
+                self.hold_start = False
+            if not self.hold_start:
+                self.state = self.vehicle.step(self.state, speed, rate, self.dt_us / 1e6)
+        else:
+            self.state = self.vehicle.step(self.state, speed, rate, n * self.dt_us / 1e6)
+        self.t_us += n * self.dt_us
+        if self._world_moves:
+            self.world = self.cfg.world.at(self.t_us / 1e6)
+
+    def settle(self, merged: bool = False) -> None:
+        """After :meth:`move`: collisions and the mission store's time-outs (not after merged
+        steps, which have no obstacle to collide with), then the telemetry that is due."""
+        if not merged:
+            self._check_collisions()
+            self.missions.tick()
         self.emit_due(self.t_us)
 
+    def mergeable_steps(self) -> int:
+        """How many physics periods may be merged into one from now: up to the next moment
+        anything is due, for a vehicle whose model is exact over any step, with an
+        ArduPilot-style yaw-rate target and no obstacle (standing or moving) to collide
+        with on the way; 1 otherwise."""
+        merge = (
+            self.guided_active
+            and not self.hold_start
+            and not self.world.obstacles
+            and self.target.bearing_rad is None
+            and self._exact_model()
+        )
+        if not merge:
+            return 1
+        n = max(1, -(-(self._next_any - self.t_us) // self.dt_us))
+        if self.last_setpoint_us is not None:  # the guided timeout falls on a step too
+            timeout_us = self.last_setpoint_us + round(self.guided_timeout_s * 1e6)
+            if timeout_us > self.t_us:
+                n = min(n, max(1, -(-(timeout_us - self.t_us) // self.dt_us)))
+        return int(n)
+
+    def _exact_model(self) -> bool:
+        """``vehicle.exact_over_any_step``, worked out again only when the vehicle changes."""
+        if self._exact_for is not self.vehicle:
+            self._exact_for = self.vehicle
+            self._exact = self.vehicle.exact_over_any_step
+        return self._exact
+
     def advance(self) -> None:
-        """Physics up to the next moment anything is due: one step, or (a vehicle whose model
-        is exact over any step, an ArduPilot-style yaw-rate target, no obstacle to collide
-        with on the way) the same steps merged into one. Lockstep's fast path (the server
+        """Physics up to the next moment anything is due: one step, or the steps
+        :meth:`mergeable_steps` allows merged into one. Lockstep's fast path (the server
         takes it only over a link without faults, whose delayed frames are released step by
         step): the command is held until the next pose frame is answered anyway."""
-        n = 1
-        merge = (
-            self.vehicle.exact_over_any_step
-            and self.target.bearing_rad is None
-            and not self.cfg.world.obstacles
-            and not self.hold_start
-            and self.guided_active
-        )
-        if merge:
-            n = max(1, -(-(self._next_any - self.t_us) // self.dt_us))
-            if self.last_setpoint_us is not None:  # the guided timeout falls on a step too
-                timeout_us = self.last_setpoint_us + round(self.guided_timeout_s * 1e6)
-                if timeout_us > self.t_us:
-                    n = min(n, max(1, -(-(timeout_us - self.t_us) // self.dt_us)))
-        if n == 1:
-            self.step()
-            return
-        speed, rate = self._command()
-        self.state = self.vehicle.step(self.state, speed, rate, n * self.dt_us / 1e6)
-        self.t_us += n * self.dt_us
-        self.emit_due(self.t_us)
+        n = self.mergeable_steps()
+        self.move(n)
+        self.settle(merged=n > 1)
 
     def idle(self, clock_us: int) -> None:
         """Time stands still (lockstep before the loop closes): telemetry keeps coming on
@@ -669,7 +719,7 @@ class Autopilot:
 
     def _check_collisions(self) -> None:
         s = self.state
-        for i, ob in enumerate(self.cfg.world.obstacles):
+        for i, ob in enumerate(self.world.obstacles):
             inside = ob.distance(s.x_m, s.y_m) < 0.0
             if inside and not self.colliding[i]:
                 self.collisions += 1
@@ -682,15 +732,20 @@ class Autopilot:
             self.colliding[i] = inside
 
     # -- telemetry --------------------------------------------------------------------------
-    def _noisy(self) -> tuple[float, float, float, float, float]:
+    def _noisy(self) -> Measured:
         """The reported state: truth plus noise drawn from (seed, simulated time), so the same
         instant reads the same in every run, whatever came before."""
         n = self.noise
+        last = self._measured
+        if last is not None and last[0] == self.t_us and last[1] is self.state and last[2] is n:
+            return last[3]  # ATTITUDE and LOCAL_POSITION_NED of one instant read the same
         if n.noisy and self._noise_at[0] != self.t_us:
             rng = np.random.default_rng((self.cfg.seed, self.t_us))
             self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
         m = measure(self.state, n, self._noise_at[1] if n.noisy else ())
-        return m.x_m, m.y_m, m.vx_m_s, m.vy_m_s, m.heading_rad
+        out: Measured = (m.x_m, m.y_m, m.vx_m_s, m.vy_m_s, m.heading_rad)
+        self._measured = (self.t_us, self.state, n, out)
+        return out
 
     def _origin(self) -> Any:
         h = self.cfg.home
@@ -787,6 +842,16 @@ class Autopilot:
             ]
         raise KeyError(name)
 
+    def sensed_world(self, range_m: float) -> World:
+        """What a sensor of this range sees: the world now, and the other bodies within
+        range of the vehicle (only those: the world is built only when there are any)."""
+        if self.bodies is None:
+            return self.world
+        near = self.bodies(self, range_m)
+        if not near:
+            return self.world
+        return World(self.world.obstacles + near)
+
     def _proximity(self) -> list[Any]:
         """ArduPilot's proximity sectors (AP_Proximity, sent by GCS_MAVLINK as
         DISTANCE_SENSOR): ids 10-17 at orientations 0-7, each the sector's reading as
@@ -795,9 +860,8 @@ class Autopilot:
         above."""
         s, out = self.state, []
         top = mc.m_to_cm_u16(PROXIMITY_MAX_M)
-        for i, r in enumerate(
-            sensors.proximity_sectors(self.cfg.world, s.x_m, s.y_m, s.heading_rad)
-        ):
+        world = self.sensed_world(PROXIMITY_MAX_M)
+        for i, r in enumerate(sensors.proximity_sectors(world, s.x_m, s.y_m, s.heading_rad)):
             out.append(
                 self.m.distance_sensor_encode(
                     self.time_boot_ms,
@@ -823,7 +887,8 @@ class Autopilot:
             return self._proximity()
         s, out = self.state, []
         for i, spec in enumerate(self.cfg.distance_sensors):
-            cm = sensors.distance_sensor_cm(spec, self.cfg.world, s.x_m, s.y_m, s.heading_rad)
+            world = self.sensed_world(spec.max_m)
+            cm = sensors.distance_sensor_cm(spec, world, s.x_m, s.y_m, s.heading_rad)
             out.append(
                 self.m.distance_sensor_encode(
                     self.time_boot_ms,
@@ -845,7 +910,8 @@ class Autopilot:
         if not spec.enabled:
             return []
         s = self.state
-        cells = sensors.obstacle_distance_cm(spec, self.cfg.world, s.x_m, s.y_m, s.heading_rad)
+        world = self.sensed_world(spec.max_m)
+        cells = sensors.obstacle_distance_cm(spec, world, s.x_m, s.y_m, s.heading_rad)
         return [
             self.m.obstacle_distance_encode(
                 self.t_us,

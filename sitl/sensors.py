@@ -119,15 +119,27 @@ def obstacle_distance_cm(
     seen, UINT16_MAX for bins not used."""
     if not world.obstacles:
         return list(_empty_scan(spec))
-    half = math.radians(spec.increment_deg) / 2.0
-    offsets = np.linspace(-half, half, RAYS_PER_BIN + 2)[1:-1]
-    centres = scan_bearings(spec)
-    angles = heading_rad + (centres[:, None] + offsets[None, :]).ravel()
-    ranges = world.ray_cast(x, y, angles, spec.max_m).reshape(len(centres), RAYS_PER_BIN).min(1)
+    rays = _scan_rays(spec)
+    ranges = world.ray_cast(x, y, heading_rad + rays, spec.max_m)
+    ranges = ranges.reshape(len(rays) // RAYS_PER_BIN, RAYS_PER_BIN).min(1)
     none = mc.m_to_cm_u16(spec.max_m) + 1
     low = mc.m_to_cm_u16(spec.min_m)
-    cells = [none if not math.isfinite(r) else max(mc.m_to_cm_u16(r), low) for r in ranges.tolist()]
+    # mc.m_to_cm_u16 of each range (rounded half to even as round() is; below 650 m, never
+    # clipped), the minimum where nearer, max + 1 where nothing was seen
+    seen = np.isfinite(ranges)
+    cm = np.maximum(np.rint(np.where(seen, ranges, 0.0) * 100.0), low)
+    cells: list[int] = np.where(seen, cm, none).astype(np.int64).tolist()
     return cells + [mc.UINT16_MAX] * (72 - len(cells))
+
+
+@functools.lru_cache(maxsize=8)
+def _scan_rays(spec: ObstacleScanSpec) -> FloatArray:
+    """Every ray's bearing (rad) relative to the nose: RAYS_PER_BIN spread inside each bin."""
+    half = math.radians(spec.increment_deg) / 2.0
+    offsets = np.linspace(-half, half, RAYS_PER_BIN + 2)[1:-1]
+    rays: FloatArray = (scan_bearings(spec)[:, None] + offsets[None, :]).ravel()
+    rays.setflags(write=False)  # shared by every call
+    return rays
 
 
 @functools.lru_cache(maxsize=8)

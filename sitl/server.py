@@ -8,13 +8,16 @@ rule is on simulated time); from then on, while it is armed in GUIDED, each pose
 waits up to ``lockstep_timeout_s`` of wall time for a setpoint before physics goes on, so a
 closed loop runs as fast as both sides compute and gives the same result every run.
 Messages that arrive on one link and are not addressed to this vehicle alone are forwarded to
-the other links, as an autopilot routes.
+the other links, as an autopilot routes. A fleet (:mod:`sitl.fleet`) uses one server per
+vehicle for its I/O (parsing, routing, encoding) with its own clock, and takes what
+:meth:`SitlServer.flush` writes through :attr:`SitlServer.sink` and :attr:`SitlServer.relay`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +29,10 @@ from vfmav.mavlink.link import Endpoint, Peer
 log = logging.getLogger(__name__)
 MAX_PARSERS = 64
 CATCH_UP_YIELD_STEPS = 50
+
+
+class UserError(Exception):
+    """Bad input (options, files): one line for the user, exit status 2."""
 
 
 @dataclass
@@ -42,6 +49,59 @@ def _resolve(fut: asyncio.Future[None]) -> None:
         fut.set_result(None)
 
 
+class Reply:
+    """An answer awaited with a time-out, once per lockstep frame: a bare future and a timer
+    (kept cheap). ``arrived`` ends the wait; ``wait`` returns on it or on the time-out."""
+
+    def __init__(self) -> None:
+        self._fut: asyncio.Future[None] | None = None
+
+    def arrived(self) -> None:
+        if self._fut is not None:
+            _resolve(self._fut)
+
+    async def wait(self, loop: asyncio.AbstractEventLoop, timeout_s: float) -> None:
+        fut: asyncio.Future[None] = loop.create_future()
+        self._fut = fut
+        timer = loop.call_later(timeout_s, _resolve, fut)
+        try:
+            await fut
+        finally:
+            timer.cancel()
+            self._fut = None
+
+
+class Pacer:
+    """Simulated time against the wall clock: in real time (``speedup`` x), sleeps until the
+    next step is due; in lockstep, or when behind, lets the event loop run every
+    :data:`CATCH_UP_YIELD_STEPS` steps. ``anchor`` re-bases it (pacing changes), ``waited``
+    counts a wait for a reply as a yield."""
+
+    def __init__(self, speedup: float) -> None:
+        self.speedup = speedup
+        self.wall0 = 0.0
+        self.t0 = 0.0
+        self.since_yield = 0
+
+    def anchor(self, wall_s: float, t_s: float) -> None:
+        self.wall0, self.t0 = wall_s, t_s
+
+    def waited(self) -> None:
+        self.since_yield = 0
+
+    async def after_step(self, loop: asyncio.AbstractEventLoop, t_s: float, lockstep: bool) -> None:
+        if not lockstep:
+            ahead = (self.wall0 + (t_s - self.t0) / self.speedup) - loop.time()
+            if ahead > 0.001:
+                await asyncio.sleep(ahead)
+                self.since_yield = 0
+                return
+        self.since_yield += 1
+        if self.since_yield >= CATCH_UP_YIELD_STEPS:
+            self.since_yield = 0
+            await asyncio.sleep(0)
+
+
 class SitlServer:
     def __init__(
         self,
@@ -55,7 +115,7 @@ class SitlServer:
         self.endpoints = endpoints
         self.pacing = pacing
         self.parsers: dict[Peer, mc.Codec] = {}
-        self._reply: asyncio.Future[None] | None = None
+        self._reply = Reply()
         self.awaiting_reply = False  # a pose frame went out in GUIDED: its answer is due
         self.ap.on_setpoint = self._replied
         self.ap.hold_start = pacing.lockstep and not self.ap.guided_active
@@ -66,10 +126,17 @@ class SitlServer:
         self.down = FaultyChannel(  # to the clients; a spoiled pose is no pose
             faults or LinkFaults(), seed * 2 + 1, lambda meta: (meta[0], None)
         )
-        self._last_pose_us = -1  # the newest pose frame that asked for an answer
+        self._last_pose_us = -1  # the newest pose frame sent (simulated time, us)
         self.link_offset_us = 0  # link clock = simulated time + the frozen time before it
         self.up = FaultyChannel(faults or LinkFaults(), seed * 2 + 2)  # from the clients
         self.framers: dict[Peer, mc.Codec] = {}
+        self.sink: Callable[[bytes, Peer | None], None] = self._send
+        """Where encoded bytes go (None: to every client): the endpoints, or a fleet's
+        collector."""
+        self.relay: Callable[[bytes], None] | None = None
+        """Also given the vehicle's streamed (to everyone) messages of :attr:`relay_types`,
+        encoded: a fleet's router passes them to the other vehicles' endpoints."""
+        self.relay_types: frozenset[str] = frozenset()
 
     # -- input ------------------------------------------------------------------------------
     def _parser(self, peer: Peer, table: dict[Peer, mc.Codec] | None = None) -> mc.Codec:
@@ -149,27 +216,40 @@ class SitlServer:
             return
         everyone: list[bytes] = []
         direct: dict[Peer, list[bytes]] = {}
+        relayed: list[bytes] = []
         for msg, peer in out:
             data = self.ap.codec.encode(msg)
             if peer is None:
                 everyone.append(data)
-                if msg.get_type() == "LOCAL_POSITION_NED" and self.ap.guided_active:
-                    self.awaiting_reply = True
+                kind = msg.get_type()
+                if kind == "LOCAL_POSITION_NED":
+                    self._pose_sent(self.ap.t_us)
+                elif kind in self.relay_types:
+                    relayed.append(data)
             else:
                 direct.setdefault(peer, []).append(data)
         if everyone:  # one write per destination: fewer syscalls
-            self._send(b"".join(everyone), None)
+            self.sink(b"".join(everyone), None)
         for peer, chunks in direct.items():
-            self._send(b"".join(chunks), peer)
+            self.sink(b"".join(chunks), peer)
+        if relayed and self.relay is not None:
+            self.relay(b"".join(relayed))
 
     def _deliver(self, data: bytes, meta: Any) -> None:
         peer, pose_us = meta
-        self._send(data, peer)
-        # a duplicated or late (reordered) pose is rightly ignored by the companion: only a
-        # newer pose frame asks for an answer
-        if pose_us is not None and pose_us > self._last_pose_us and self.ap.guided_active:
+        self.sink(data, peer)
+        if pose_us is not None:
+            self._pose_sent(pose_us)
+
+    def _pose_sent(self, pose_us: int) -> None:
+        """A pose frame went out: in GUIDED it asks for an answer, but only when it is newer
+        than every one before (a duplicated or late one, or the first frame of a lockstep run
+        after the frozen ones stamped with the same instant, is rightly ignored by the
+        companion as not fresh: waiting for its answer would only time out)."""
+        if pose_us > self._last_pose_us:
             self._last_pose_us = pose_us
-            self.awaiting_reply = True
+            if self.ap.guided_active:
+                self.awaiting_reply = True
 
     # -- the loop ---------------------------------------------------------------------------
     @property
@@ -180,20 +260,11 @@ class SitlServer:
 
     def _replied(self) -> None:
         self.awaiting_reply = False
-        if self._reply is not None and not self._reply.done():
-            self._reply.set_result(None)
+        self._reply.arrived()
 
     async def _await_reply(self, loop: asyncio.AbstractEventLoop, timeout_s: float) -> None:
-        """Wait for the setpoint answering the last pose frame (a bare future and a timer:
-        this runs once per frame, so it is kept cheap)."""
-        fut: asyncio.Future[None] = loop.create_future()
-        self._reply = fut
-        timer = loop.call_later(timeout_s, _resolve, fut)
-        try:
-            await fut
-        finally:
-            timer.cancel()
-            self._reply = None
+        """Wait for the setpoint answering the last pose frame."""
+        await self._reply.wait(loop, timeout_s)
         if self.awaiting_reply:  # the timer fired
             self.lockstep_misses += 1
             self.awaiting_reply = False
@@ -202,11 +273,11 @@ class SitlServer:
         loop = asyncio.get_running_loop()
         p = self.pacing
         ap = self.ap
-        boot_wall = wall0 = loop.time()
-        t0 = ap.t_s
+        boot_wall = loop.time()
+        pacer = Pacer(p.speedup)
+        pacer.anchor(boot_wall, ap.t_s)
         lockstepping = False
         frozen = p.lockstep  # in lockstep, time starts when the loop first closes
-        since_yield = 0
         self.flush()
         while not self.stopped.is_set():
             if p.duration_s is not None and ap.t_s >= p.duration_s:
@@ -227,10 +298,10 @@ class SitlServer:
             now_lockstep = p.lockstep and ap.guided_active
             if now_lockstep != lockstepping:  # re-anchor real-time pacing
                 lockstepping = now_lockstep
-                wall0, t0 = loop.time(), ap.t_s
+                pacer.anchor(loop.time(), ap.t_s)
             if lockstepping and self.awaiting_reply:
                 await self._await_reply(loop, p.lockstep_timeout_s)
-                since_yield = 0
+                pacer.waited()
             if lockstepping and self.faults is None:  # a faulty link releases frames per step
                 ap.advance()
             else:
@@ -238,19 +309,5 @@ class SitlServer:
             if self.faults is not None:
                 self.up.release(self.link_us, self._receive_frame)
             self.flush()
-            if lockstepping:
-                since_yield += 1
-                if since_yield >= CATCH_UP_YIELD_STEPS:
-                    since_yield = 0
-                    await asyncio.sleep(0)
-                continue
-            ahead = (wall0 + (ap.t_s - t0) / p.speedup) - loop.time()
-            if ahead > 0.001:
-                await asyncio.sleep(ahead)
-                since_yield = 0
-            else:
-                since_yield += 1
-                if since_yield >= CATCH_UP_YIELD_STEPS:
-                    since_yield = 0
-                    await asyncio.sleep(0)
+            await pacer.after_step(loop, ap.t_s, lockstepping)
         self.stopped.set()

@@ -183,6 +183,8 @@ def demo(name: str, *extra: str) -> dict[str, Any]:
     out: dict[str, Any] = json.loads(r.stdout)
     honest = out["on_track"] and not out["not_following"]
     assert r.returncode == (0 if honest else 4), r.stderr[-3000:]
+    if "--link-faults" not in extra:  # every pose frame was answered: none waited in vain
+        assert " 0 lockstep timeouts" in r.stderr, r.stderr[-3000:]
     return out
 
 

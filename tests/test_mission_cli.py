@@ -9,13 +9,19 @@ from pathlib import Path
 import pytest
 from conftest import CONFIGS, config, vfmav
 
-from vfmav import mission
+from vfmav import fleet, mission
 
 PAPER = ["paper_line", "paper_circle", "paper_curve", "paper_path_following", "paper_obstacle"]
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
 def test_every_shipped_mission_loads(path: Path) -> None:
+    if path.stem.startswith("fleet_"):  # a fleet file: each vehicle's mission loads
+        f = fleet.load(path)
+        assert f.name == path.stem and len(f.vehicles) >= 1
+        with pytest.raises(mission.MissionError, match="a fleet file, not a mission"):
+            mission.load(path)
+        return
     m = mission.load(path)
     assert m.name == path.stem
 

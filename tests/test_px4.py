@@ -15,6 +15,8 @@ import pytest
 from pymavlink import mavutil
 from sitl_harness import ROOT, cli, command, connect, recv, sitl
 
+from vfmav.fleet import is_fleet_file
+
 pytestmark = pytest.mark.e2e
 mav = mavutil.mavlink
 OFFBOARD = 6 << 16
@@ -235,8 +237,10 @@ def test_an_ardupilot_vehicle_says_what_it_is(tmp_path: Path) -> None:
 
 BLOCKED_BY_DESIGN = ("real_fence_wall",)
 """Shipped missions whose reference runs into a wall: they end BLOCKED, exit 5."""
-CONFIGS = sorted(
-    p.stem for p in (ROOT / "configs").glob("*.yaml") if p.stem not in BLOCKED_BY_DESIGN
+CONFIGS = sorted(  # fleet files are flown by vfmav fleet-demo (tests/test_fleet_demo.py)
+    p.stem
+    for p in (ROOT / "configs").glob("*.yaml")
+    if p.stem not in BLOCKED_BY_DESIGN and not is_fleet_file(p)
 )
 
 

@@ -228,6 +228,9 @@ def test_wall_ahead_reads_2000_cm_on_the_forward_sensor(tmp_path: Path) -> None:
 def test_circle_to_the_right_shows_in_the_right_bins_only(tmp_path: Path) -> None:
     with sitl("--world", str(world_file(tmp_path, RIGHT_CIRCLE)), "--speedup", "5") as s:
         m = connect(s.tcp())
+        # as no autopilot streams it unasked: nothing until a client asks for it (5 s simulated)
+        assert recv(m, "OBSTACLE_DISTANCE", 1.0) is None
+        assert set_rate(m, mav.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, 10) == 0
         od = recv(m, "OBSTACLE_DISTANCE")
         assert od.frame == mav.MAV_FRAME_BODY_FRD
         hit = [i for i, d in enumerate(od.distances) if d <= od.max_distance]

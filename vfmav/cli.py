@@ -99,6 +99,29 @@ def create_parser() -> argparse.ArgumentParser:
     _setpoint_form_arg(d)
     _signing_arg(d, " (the SITL uses the same key)")
 
+    fd = sub.add_parser(
+        "fleet-demo",
+        help="fly a fleet file: the built-in SITL with every vehicle, one service each",
+    )
+    fd.add_argument("fleet", help="fleet YAML file (configs/fleet_*.yaml)")
+    fd.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="dotted.key=value",
+        help="override a fleet field, or (any key that is not the fleet's) every vehicle's "
+        "mission field",
+    )
+    fd.add_argument("--out", type=FsPath, help="write each vehicle's CSV and the fleet's map")
+    fd.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    fpace = fd.add_mutually_exclusive_group()
+    fpace.add_argument("--speedup", type=float, default=None, help="SITL faster than real time")
+    fpace.add_argument(
+        "--real-time", action="store_true", help="pace the SITL in real time (default: lockstep)"
+    )
+    fd.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
+
     i = sub.add_parser(
         "identify",
         help="measure the vehicle's inner loops (in GUIDED, which the pilot selects) and "
@@ -265,10 +288,85 @@ def report(metrics: dict[str, Any], as_json: bool) -> None:
         print(f"{key:26s} {shown}")
 
 
+def load_fleet(path: str, overrides: Sequence[str]) -> Any:
+    from vfmav import fleet, mission
+
+    try:
+        return fleet.load(path, overrides)
+    except mission.MissionError as exc:
+        raise UserError(str(exc)) from None
+
+
+def fleet_outcome(fl: Any, summary: dict[str, Any], as_json: bool) -> int:
+    """Print a fleet run's figures; the exit status, with a loud line for each problem."""
+    from vfmav import fleetsim
+
+    if as_json:
+        print(json.dumps(summary))
+    else:
+        for key in ("fleet", "law", "vehicles_n", "min_separation_m", "collisions"):
+            value = summary[key]
+            print(f"{key:26s} {f'{value:.4g}' if isinstance(value, float) else value}")
+        keys = fleetsim.VEHICLE_KEYS
+        widths = [max(len(k), 6) for k in keys]  # whole names: a header is read once
+        print("vehicle".ljust(14) + " ".join(k.rjust(w) for k, w in zip(keys, widths, strict=True)))
+        for name, m in summary["vehicles"].items():
+            cells = []
+            for k, w in zip(keys, widths, strict=True):
+                v = m.get(k)
+                cells.append((f"{v:.3g}" if isinstance(v, float) else str(v)).rjust(w))
+            print(name[:13].ljust(14) + " ".join(cells))
+    problems = fleetsim.verdicts(fl, summary)
+    for line in problems:
+        print(f"vfmav: {line}", file=sys.stderr)
+    if any("BLOCKED" in p for p in problems):
+        return EXIT_BLOCKED
+    return EXIT_OFF_TRACK if problems else 0
+
+
+def _sim_fleet(args: argparse.Namespace) -> int:
+    from vfmav import fleetsim, plot
+
+    fl = load_fleet(args.mission, args.overrides)
+    out = prepare_out(args.out)
+    try:
+        result = fleetsim.run(fl, args.law)
+    except ValueError as exc:
+        raise UserError(f"{args.mission}: {exc}") from None
+    summary = fleetsim.summary(
+        fl,
+        result.law,
+        {v.name: v.metrics for v in result.vehicles},
+        result.min_separation_m,
+        result.pair_min_m,
+        result.collisions,
+    )
+    if out is not None:
+        for v in result.vehicles:
+            v.log.write_csv(out / f"{fl.name}_{v.name}_{result.law}.csv")
+        (out / f"{fl.name}_{result.law}.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if plot.available():
+            tracks = [
+                (v.name, v.scenario, v.log.column("x_m"), v.log.column("y_m"))
+                for v in result.vehicles
+            ]
+            plot.write_fleet(
+                fl.name,
+                tracks,
+                result.vehicles[0].scenario.world.obstacles,
+                out / f"{fl.name}_{result.law}.png",
+            )
+        log.info("wrote %s_*.csv, .json and .png in %s", fl.name, out)
+    return fleet_outcome(fl, summary, args.json)
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from vfmav import plot, sim
+    from vfmav.fleet import is_fleet_file
     from vfmav.report import write_scene
 
+    if is_fleet_file(args.mission):
+        return _sim_fleet(args)
     scenario = load_mission(args.mission, args.overrides)
     needs_no_autopilot_mission(scenario, args.mission, "sim")
     out = prepare_out(args.out)
@@ -500,6 +598,59 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return outcome(result.service, metrics)
 
 
+def cmd_fleet_demo(args: argparse.Namespace) -> int:
+    from vfmav import fleetdemo, fleetsim, plot
+    from vfmav.service import ServiceError
+
+    fl = load_fleet(args.fleet, args.overrides)
+    out = prepare_out(args.out)
+    speedup = args.speedup if args.speedup is not None else 1.0
+    if speedup <= 0:
+        raise UserError(f"--speedup {speedup}: must be > 0")
+    lockstep = args.speedup is None and not args.real_time
+    from sitl.__main__ import UserError as SitlUserError
+    from vfmav.service.shell import LabelFilter
+
+    for handler in logging.getLogger().handlers:  # each service's lines name its vehicle
+        handler.addFilter(LabelFilter())
+
+    try:
+        result = _run_async(
+            fleetdemo.run_fleet_demo(fl, args.overrides, lockstep, speedup, out, args.autopilot)
+        )
+    except SitlUserError as exc:
+        raise UserError(str(exc)) from None
+    except (ServiceError, RuntimeError) as exc:
+        raise Failure(str(exc)) from None
+    if result is None:
+        return 0
+    law = fl.vehicles[0].mission.guidance.law
+    summary = fleetsim.summary(
+        fl,
+        law,
+        result.metrics,
+        result.server.min_separation_m,
+        fleetdemo.pair_minima(result.server),
+        result.server.collisions,
+    )
+    for name, why in result.errors.items():
+        print(f"vfmav: {name}: its service failed: {why}", file=sys.stderr)
+    if out is not None:
+        for v, svc in zip(fl.vehicles, result.services, strict=True):
+            _service_out(out / v.name, svc, law)
+        (out / f"{fl.name}_{law}.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if plot.available():
+            plot.write_fleet(
+                fl.name,
+                fleetdemo.tracks(result),
+                result.services[0].scenario.world.obstacles,
+                out / f"{fl.name}_{law}.png",
+                f"{fl.name}: through MAVLink and the SITL, north up",
+            )
+    code = fleet_outcome(fl, summary, args.json)
+    return EXIT_FAILURE if result.errors else code
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     from vfmav.identify import IdentifyService, Plan, fit
     from vfmav.service import Options
@@ -595,6 +746,7 @@ COMMANDS = {
     "report": cmd_report,
     "run": cmd_run,
     "demo": cmd_demo,
+    "fleet-demo": cmd_fleet_demo,
     "identify": cmd_identify,
     "tune": cmd_tune,
 }

@@ -30,6 +30,9 @@ from vfmav.reference import (
     waypoint_path,
 )
 from vfmav.sectors import Sector, SectorMap, sector_points
+from vfmav.tracker import ObstacleTracker, apart_from
+from vfmav.traffic import NO_TRAFFIC, Track, TrafficForce, TrafficParams, TrafficSides
+from vfmav.traffic import repulsion as traffic_repulsion
 from vfmav.world import Scanner, World, obstacles_from
 
 STOP_DECEL_SHARE = 0.5
@@ -97,6 +100,8 @@ class Scenario:
     """Obstacles known without sensing them (the fence): the live service scans them with
     :attr:`scanner` from each pose and adds the points to what its sensors see (offline the
     scanner sees the whole :attr:`world`, the fence in it)."""
+    traffic: TrafficParams | None = None
+    """Other vehicles and moving obstacles (``avoidance.vehicles``): None = not avoided."""
 
     @property
     def duration_s(self) -> float:
@@ -224,6 +229,11 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
         dt_s=1.0 / m.sim.rate_hz,
         estimate=build_estimate(m),
         params=GuidanceParams.of(g),
+        traffic=(
+            TrafficParams(a.k_o, a.d_saf_m, a.vehicles.horizon_s, a.vehicles.range_m)
+            if a.vehicles.enabled
+            else None
+        ),
     )
 
 
@@ -250,6 +260,8 @@ class Step:
     obstacle_points: tuple[tuple[float, float], ...] = ()
     """The points (range, bearing from the nose) the step saw: scanned, and sector readings
     as fused (the report draws them)."""
+    traffic: TrafficForce = NO_TRAFFIC
+    """The velocity-aware force of other vehicles and moving obstacles (:mod:`vfmav.traffic`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -291,6 +303,16 @@ class Guidance:
         av = scenario.mission.avoidance
         self.sector_map = SectorMap(av.sector_memory_s, scenario.scanner.range_m, av.sector_free)
         """The sector readings fused over time (:mod:`vfmav.sectors`)."""
+        self.traffic_sides = TrafficSides()
+        """The side each other vehicle or moving obstacle is being passed on."""
+        self.tracker = (
+            ObstacleTracker()
+            if scenario.traffic is not None
+            and scenario.avoidance is not None
+            and av.vehicles.track_obstacles
+            else None
+        )
+        """Moving obstacles from the scan (:mod:`vfmav.tracker`)."""
         self.creep_seen = False  # obstacles were in view during this creep
         self._no_creep = dataclasses.replace(scenario.gains, creep_speed_m_s=0.0)
         self.creep_from_m = 0.0  # the path position where this creep began
@@ -311,6 +333,9 @@ class Guidance:
         self.creep_seen = False
         self.obstacle_side = "none"
         self.sector_map.reset()
+        self.traffic_sides.reset()
+        if self.tracker is not None:
+            self.tracker.reset()
         self.sent.clear()
 
     def _in_flight_yaw_rate(self, t_s: float, lead_s: float) -> float:
@@ -417,14 +442,36 @@ class Guidance:
         obstacle_points: Sequence[tuple[float, float]] = (),
         dt_s: float | None = None,
         sectors: Sequence[Sector] = (),
+        tracks: Sequence[Track] = (),
+        scan_fresh: bool = True,
     ) -> Step:
         """One step at mission time ``t_s`` from the reported ``state``: ``obstacle_points``
         (range, bearing from the nose) from a scan, ``sectors`` the sector readings of now
         (fused over ``avoidance.sector_memory_s`` into more points; spread over their sectors
-        when it is 0)."""
+        when it is 0), ``tracks`` the other vehicles and moving obstacles (in the frame and on
+        the clock of ``state`` and ``t_s``); ``scan_fresh`` False when ``obstacle_points`` is
+        the scan of an earlier step again (the tracker takes each scan once)."""
         sc = self.scenario
         g = self.p
         dt = sc.dt_s if dt_s is None else dt_s
+        if self.tracker is not None and obstacle_points:  # a scan's points, not sectors'
+            if scan_fresh:
+                moving = self.tracker.update(
+                    t_s,
+                    state.x_m,
+                    state.y_m,
+                    state.heading_rad,
+                    obstacle_points,
+                    tracks,
+                    sc.scanner.fov_rad,
+                )
+            else:
+                moving = self.tracker.tracks(t_s)
+            if moving:  # what moves is the velocity-aware term's, not the static one's
+                tracks = [*tracks, *moving]
+                obstacle_points = apart_from(
+                    state.x_m, state.y_m, state.heading_rad, obstacle_points, moving, 1.0
+                )
         if sectors and sc.avoidance is not None:
             if self.sector_map.memory_s > 0.0:
                 x, y, psi = state.x_m, state.y_m, state.heading_rad
@@ -433,6 +480,7 @@ class Guidance:
             else:
                 fused = [p for s in sectors for p in sector_points(s)]
             obstacle_points = [*obstacle_points, *fused]
+        traffic = self._traffic(t_s, state, tracks) if tracks else NO_TRAFFIC
         state = self.over_ground(state, dt)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
         traj = sc.trajectory
@@ -471,6 +519,7 @@ class Guidance:
                 self.speed_state_m_s,
                 self.creep_side,
                 self.obstacle_side,
+                (traffic.north, traffic.east),
             )
             if cmd.obstacle is not None and cmd.obstacle.side != "none":
                 self.obstacle_side = cmd.obstacle.side
@@ -499,4 +548,22 @@ class Guidance:
             while len(self.sent) > 1 and self.sent[1][0] <= t_s - g.yaw_lead_s:
                 self.sent.popleft()
         err = math.hypot(ref.x_m - state.x_m, ref.y_m - state.y_m)
-        return Step(cmd, ref, match, err, tuple(obstacle_points))
+        return Step(cmd, ref, match, err, tuple(obstacle_points), traffic)
+
+    def _traffic(
+        self, t_s: float, state: law.VehicleState, tracks: Sequence[Track]
+    ) -> TrafficForce:
+        """The velocity-aware force of ``tracks`` on the vehicle (its velocity over the ground
+        when reported, else its speed along the heading)."""
+        params = self.scenario.traffic
+        if params is None or self.law != "vf":
+            return NO_TRAFFIC
+        if state.course_rad is not None and state.ground_speed_m_s is not None:
+            vn = state.ground_speed_m_s * math.cos(state.course_rad)
+            ve = state.ground_speed_m_s * math.sin(state.course_rad)
+        else:
+            vn = state.speed_m_s * math.cos(state.heading_rad)
+            ve = state.speed_m_s * math.sin(state.heading_rad)
+        return traffic_repulsion(
+            t_s, state.x_m, state.y_m, vn, ve, state.heading_rad, tracks, params, self.traffic_sides
+        )

@@ -9,7 +9,9 @@ right). The vehicle is treated as a unit mass pulled by
   paper's ``vT**2 / l`` toward the reference centre O, or (``feedforward:
   reference-acceleration``, an option beyond the paper) the reference's own acceleration
   ``v_r omega_r`` along its normal plus ``dv_r/dt`` along its tangent,
-* the obstacle force ``Fo`` of eqs. 17-18 (see :mod:`vfmav.obstacle`), lateral only.
+* the obstacle force ``Fo`` of eqs. 17-18 (see :mod:`vfmav.obstacle`), lateral only,
+* beyond the paper, the velocity-aware force of other vehicles and moving obstacles
+  (:mod:`vfmav.traffic`), added to the first three (zero without traffic).
 
 The command is ``omega_cmd = (Fl + Fo) / v`` and, in the paper's form, ``v_cmd = v + dT Ff``.
 In the ``autopilot`` form (the default; see :class:`VFGains`) the speed channel keeps its own
@@ -228,6 +230,7 @@ def guide(
     speed_state_m_s: float | None = None,
     creep_side: float = 0.0,
     obstacle_side: Side = "none",
+    traffic: tuple[float, float] = (0.0, 0.0),
 ) -> Command:
     """One step of the law: forces, raw command, then limits (once).
 
@@ -236,7 +239,9 @@ def guide(
     from the measured speed); ``creep_side`` the side (+1 right, -1 left, 0 none) the last
     step's creep turned to (:func:`creep`); ``obstacle_side`` the side the last step passed
     an obstacle on (:func:`vfmav.obstacle.repulsion` keeps it while neither side is smaller,
-    and at first sight takes the side the rest of the force points to).
+    and at first sight takes the side the rest of the force points to); ``traffic`` the
+    velocity-aware force of other vehicles and moving obstacles (NED, :mod:`vfmav.traffic`),
+    added to the spring, drag and centripetal forces.
     """
     psi = state.heading_rad
     fx, fy = math.cos(psi), math.sin(psi)
@@ -253,8 +258,8 @@ def guide(
         if gains.centripetal
         else (0.0, 0.0)
     )
-    total_x = ft[0] + fd[0] + fc[0]
-    total_y = ft[1] + fd[1] + fc[1]
+    total_x = ft[0] + fd[0] + fc[0] + traffic[0]
+    total_y = ft[1] + fd[1] + fc[1] + traffic[1]
     f_fwd = total_x * fx + total_y * fy
     f_lat = -total_x * fy + total_y * fx
 

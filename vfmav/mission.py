@@ -334,6 +334,24 @@ class ScannerSpec:
 
 
 @dataclass(frozen=True)
+class VehiclesSpec:
+    """Other vehicles (their GLOBAL_POSITION_INT, heard through a router) and moving
+    obstacles (tracked from what the sensors see) get a velocity-aware repulsion
+    (:mod:`vfmav.traffic`), with ``avoidance.k_o`` and ``avoidance.d_saf_m`` as the least
+    separation; on whenever any is heard or seen, whether or not ``avoidance.enabled``
+    (which is the paper's static repulsion). ``horizon_s``: how far ahead a closest approach
+    counts; ``range_m``: farther vehicles are ignored; ``timeout_s``: a vehicle not heard for
+    this long is forgotten; ``track_obstacles``: track what the sensors see and treat what
+    moves as traffic (needs ``avoidance.enabled``, whose sensors it reads)."""
+
+    enabled: bool = True
+    horizon_s: float = num(6.0, 0.0, 600.0, lo_open=True)
+    range_m: float = num(50.0, 0.0, 1e5, lo_open=True)
+    timeout_s: float = num(2.0, 0.0, 600.0, lo_open=True)
+    track_obstacles: bool = True
+
+
+@dataclass(frozen=True)
 class AvoidanceSpec:
     """The paper's repulsion (k_o, d_saf_m, the scanner's range as R_d) and, in the autopilot
     form, the brake beside it: the nearest obstacle in the corridor ``width_m`` wide ahead caps
@@ -351,6 +369,7 @@ class AvoidanceSpec:
     """Sector readings (DISTANCE_SENSOR) are fused over this long (:mod:`vfmav.sectors`):
     each reading's arc, minus what the other recent readings saw free. 0 = each reading
     spread over its sector as it comes."""
+    vehicles: VehiclesSpec = VehiclesSpec()
     sector_free: Literal["sector", "ray"] = "sector"
     """What a sector reading says is free nearer than its range: its whole sector (the
     MAVLink meaning; a scanning sensor behind ArduPilot's proximity library) or only its
@@ -364,11 +383,21 @@ class PolygonSpec:
 
 
 @dataclass(frozen=True)
+class ObstacleCircleSpec:
+    """A circular obstacle; ``velocity_m_s`` [vn, ve] makes it move (``centre_m`` is where it
+    is at mission time 0), in the SITL and offline."""
+
+    centre_m: tuple[float, float] = (0.0, 0.0)
+    radius_m: float = num(1.0, 0.0, 1e7, lo_open=True)
+    velocity_m_s: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class ObstacleSpec:
     """Exactly one of ``circle``, ``polygon`` (both exclusion: their inside is taken) or
     ``inclusion`` (an inclusion fence: its inside is the free space, its outside taken)."""
 
-    circle: CircleSpec | None = None
+    circle: ObstacleCircleSpec | None = None
     polygon: PolygonSpec | None = None
     inclusion: PolygonSpec | None = None
 
@@ -666,6 +695,12 @@ def load(path: str | Path, overrides: Sequence[str] = ()) -> Mission:
         data = {}
     if not isinstance(data, dict):
         raise MissionError(source, "", "expected a mapping at the top level")
+    if isinstance(data.get("vehicles"), list):
+        raise MissionError(
+            source,
+            "vehicles",
+            "a fleet file, not a mission: fly it with vfmav sim or vfmav fleet-demo",
+        )
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep or not key:

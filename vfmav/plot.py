@@ -72,3 +72,44 @@ def draw_obstacles(ax: Any, obs: Sequence[Obstacle]) -> None:
                 ax.plot(v[:, 1], v[:, 0], color="k", lw=1.5)
             else:
                 ax.fill(v[:, 1], v[:, 0], color="C3", alpha=0.35)
+
+
+def write_fleet(
+    name: str,
+    tracks: Sequence[tuple[str, Scenario, Any, Any]],
+    obstacles: Sequence[Obstacle],
+    out: FsPath,
+    title: str = "",
+) -> None:
+    """A fleet's map: each vehicle's reference (thin) and track (``(name, scenario, north,
+    east)`` arrays), the obstacles where they were at t = 0 (moving ones with an arrow
+    along their path over the run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 7))
+    for i, (vname, sc, north, east) in enumerate(tracks):
+        colour = f"C{i % 10}"
+        ax.plot(sc.path.y, sc.path.x, color=colour, lw=0.8, alpha=0.4)
+        ax.plot(east, north, color=colour, lw=1.5, label=vname)
+        ax.plot(east[:1], north[:1], "o", color=colour)
+    draw_obstacles(ax, obstacles)
+    for o in obstacles:
+        if isinstance(o, Circle) and (o.velocity_n_m_s or o.velocity_e_m_s):
+            ax.annotate(
+                "",
+                xy=(o.centre_y_m + 10 * o.velocity_e_m_s, o.centre_x_m + 10 * o.velocity_n_m_s),
+                xytext=(o.centre_y_m, o.centre_x_m),
+                arrowprops={"arrowstyle": "->", "color": "C3"},
+            )
+    ax.set_xlabel("east y (m)")
+    ax.set_ylabel("north x (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title or f"{name}: map, north up")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

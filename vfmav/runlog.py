@@ -44,6 +44,8 @@ COLUMNS = (
     "tracking_error_m",
     "cross_track_m",
     "clearance_m",
+    "traffic_north",
+    "traffic_east",
 )
 _SIDES = {"none": 0, "left": -1, "right": 1}
 _WIDTH = len(COLUMNS)
@@ -163,6 +165,8 @@ class RunLog:
                 step.tracking_error_m,
                 step.match.cross_track_m,
                 clearance_m,
+                step.traffic.north,
+                step.traffic.east,
             )
         )
 
@@ -236,7 +240,9 @@ class RunLog:
             clearance=col["clearance_m"] if with_obstacles else None,
             saturated=col["saturated"] > 0.5,
             speed=col["speed_m_s"],
-            avoiding=col["obstacle_push_m"] > 0.0,
+            avoiding=(col["obstacle_push_m"] > 0.0)
+            | (col["traffic_north"] != 0.0)
+            | (col["traffic_east"] != 0.0),
         )
 
     def write_csv(self, path: FsPath) -> None:

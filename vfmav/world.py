@@ -6,14 +6,17 @@ an autopilot's inclusion fence is. :class:`Scanner` models a planar
 laser: ``beams`` rays spread evenly over ``fov_rad`` centred on the nose, each returning the
 first hit within ``range_m``. Its points are ``(range_m, bearing_rad)``, bearing positive to
 the right (see :mod:`vfmav`), which is the paper's point set ``Po`` in the project's
-convention. Pure: no clock, no I/O.
+convention. A circle may move at a constant NED velocity: its centre is where it is at time
+0, :meth:`World.at` is the world at an instant (the same object when nothing moves). Pure:
+no clock, no I/O.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -27,6 +30,28 @@ class Circle:
     centre_x_m: float
     centre_y_m: float
     radius_m: float
+    velocity_n_m_s: float = 0.0
+    """North velocity (m/s); the centre given is where the circle is at time 0."""
+    velocity_e_m_s: float = 0.0
+
+    @property
+    def moving(self) -> bool:
+        return self.velocity_n_m_s != 0.0 or self.velocity_e_m_s != 0.0
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """(north, east) in m/s."""
+        return self.velocity_n_m_s, self.velocity_e_m_s
+
+    def at(self, t_s: float) -> Circle:
+        """The circle moved to time ``t_s`` (its velocity kept; itself when it stands)."""
+        if not self.moving:
+            return self
+        return replace(
+            self,
+            centre_x_m=self.centre_x_m + self.velocity_n_m_s * t_s,
+            centre_y_m=self.centre_y_m + self.velocity_e_m_s * t_s,
+        )
 
     def distance(self, x: float, y: float) -> float:
         """Signed distance to the boundary (negative inside)."""
@@ -128,6 +153,35 @@ Obstacle = Circle | Polygon | Inclusion
 class World:
     obstacles: tuple[Obstacle, ...] = ()
 
+    @functools.cached_property
+    def moving(self) -> bool:
+        """Whether any obstacle moves (a circle with a velocity)."""
+        return any(isinstance(o, Circle) and o.moving for o in self.obstacles)
+
+    def at(self, t_s: float) -> World:
+        """The world at time ``t_s``: moving circles where they are then. Itself when nothing
+        moves; the last instant asked for is kept, so vehicles sharing a world move it once."""
+        if not self.moving:
+            return self
+        last = self.__dict__.get("_at")
+        if last is not None and last[0] == t_s:
+            moved: World = last[1]
+            return moved
+        moved = World(tuple(o.at(t_s) if isinstance(o, Circle) else o for o in self.obstacles))
+        self.__dict__["_at"] = (t_s, moved)  # a cache, as cached_property keeps one
+        return moved
+
+    @functools.cached_property
+    def _split(self) -> tuple[tuple[Circle, ...], FloatArray, tuple[Obstacle, ...]]:
+        """The circles, also as one (3, n) array of centre x, centre y, radius (to be cast
+        together), and the other obstacles."""
+        circles = tuple(o for o in self.obstacles if isinstance(o, Circle))
+        rest = tuple(o for o in self.obstacles if not isinstance(o, Circle))
+        arr = np.array(
+            [(c.centre_x_m, c.centre_y_m, c.radius_m) for c in circles], dtype=float
+        ).T.reshape(3, len(circles))
+        return circles, arr, rest
+
     def clearance(self, x: float, y: float) -> float:
         """Least signed distance to any obstacle boundary, negative in taken space (inside
         an obstacle, outside an inclusion fence); inf without obstacles."""
@@ -136,12 +190,120 @@ class World:
     def ray_cast(
         self, ox: float, oy: float, angles_rad: FloatArray, max_range_m: float
     ) -> FloatArray:
-        """Range along each world-frame angle to the first hit; inf beyond ``max_range_m``."""
+        """Range along each world-frame angle to the first hit; inf beyond ``max_range_m``.
+        Circles are cast all at once (rays by circles), those out of range not at all."""
         dx, dy = np.cos(angles_rad), np.sin(angles_rad)
         best = np.full(angles_rad.shape, np.inf)
-        for o in self.obstacles:
+        circles, arr, rest = self._split
+        if len(circles) == 1:
+            best = circles[0].ray_cast(ox, oy, dx, dy)
+        elif circles:
+            many = angles_rad.ndim == 1 and len(angles_rad) >= SPARSE_RAYS
+            if many and angles_rad[-1] - angles_rad[0] < 2.0 * math.pi:
+                many = bool(np.all(np.diff(angles_rad) >= 0.0))
+            if many:
+                best = _cast_circles_sparse(arr, ox, oy, angles_rad, dx, dy, max_range_m)
+            else:
+                best = _cast_circles(arr, ox, oy, angles_rad, dx, dy, max_range_m)
+        for o in rest:
             best = np.minimum(best, o.ray_cast(ox, oy, dx, dy))
         return np.where(best <= max_range_m, best, np.inf)
+
+
+def _cast_circles(
+    circles: FloatArray,
+    ox: float,
+    oy: float,
+    angles_rad: FloatArray,
+    dx: FloatArray,
+    dy: FloatArray,
+    max_range_m: float,
+) -> FloatArray:
+    """:meth:`Circle.ray_cast` of every circle in ``circles`` (3, n), the least per ray (the
+    same numbers). Left out first: circles wholly beyond ``max_range_m`` (they would give
+    more than it) and, when the rays span less than a turn, circles whose angular extent
+    seen from the origin misses that span (no ray can hit them)."""
+    fx, fy = ox - circles[0], oy - circles[1]
+    r = circles[2]
+    d = np.hypot(fx, fy)
+    keep = d - r <= max_range_m
+    lo, hi = float(angles_rad.min()), float(angles_rad.max())
+    if hi - lo < 1.9 * math.pi:
+        mid, half = (lo + hi) * 0.5, (hi - lo) * 0.5
+        off = np.abs(np.remainder(np.arctan2(-fy, -fx) - mid + math.pi, 2.0 * math.pi) - math.pi)
+        seen = off <= half + np.arcsin(np.minimum(r / np.maximum(d, 1e-300), 1.0)) + 1e-6
+        keep &= seen | (d <= r)
+    if not keep.all():
+        fx, fy, r = fx[keep], fy[keep], r[keep]
+    if fx.size == 0:
+        return np.full(dx.shape, np.inf)
+    c = fx * fx + fy * fy - r * r
+    if (c <= 0.0).any():  # inside a circle: every ray's range is 0
+        return np.zeros(dx.shape)
+    b = np.multiply.outer(dx, fx)
+    b += np.multiply.outer(dy, fy)
+    disc = b * b
+    disc -= c
+    hit = disc >= 0.0
+    np.sqrt(disc, out=disc, where=hit)
+    t1 = np.negative(b, out=b)
+    t1 -= disc
+    hit &= t1 >= 0.0
+    t1[~hit] = np.inf
+    out: FloatArray = t1.min(axis=1)
+    return out
+
+
+SPARSE_RAYS = 64
+"""From this many rays (in ascending order, less than a turn), circles are cast only along
+the rays within their angular extent (:func:`_cast_circles_sparse`); fewer, every ray
+against every circle."""
+
+
+def _cast_circles_sparse(
+    circles: FloatArray,
+    ox: float,
+    oy: float,
+    angles_rad: FloatArray,
+    dx: FloatArray,
+    dy: FloatArray,
+    max_range_m: float,
+) -> FloatArray:
+    """:func:`_cast_circles` for many rays in ascending order spanning less than a turn (so
+    a circle's extent shows one turn below, at or above it at most): each circle is cast only
+    along the rays inside its angular extent seen from the origin (found by bisection, a
+    micro-radian to spare), with the same arithmetic per ray and circle, so the same
+    numbers."""
+    fx, fy = ox - circles[0], oy - circles[1]
+    r = circles[2]
+    c = fx * fx + fy * fy - r * r
+    if (c <= 0.0).any():  # inside a circle: every ray's range is 0
+        return np.zeros(dx.shape)
+    d = np.hypot(fx, fy)
+    keep = np.flatnonzero(d - r <= max_range_m)
+    out = np.full(dx.shape, np.inf)
+    if keep.size == 0:
+        return out
+    lo = float(angles_rad[0])
+    turn = 2.0 * math.pi
+    centre = lo + np.remainder(np.arctan2(-fy[keep], -fx[keep]) - lo, turn)
+    half = np.arcsin(r[keep] / d[keep]) + 1e-6
+    centres = np.concatenate((centre - turn, centre, centre + turn))  # the rays may wrap
+    halves = np.concatenate((half, half, half))
+    starts = np.searchsorted(angles_rad, centres - halves, "left")
+    counts = np.searchsorted(angles_rad, centres + halves, "right") - starts
+    total = int(counts.sum())
+    if total == 0:
+        return out
+    owner = np.repeat(np.concatenate((keep, keep, keep)), counts)
+    ray = np.arange(total) + np.repeat(starts - (np.cumsum(counts) - counts), counts)
+    b = dx[ray] * fx[owner] + dy[ray] * fy[owner]
+    disc = b * b - c[owner]
+    hit = disc >= 0.0
+    t1 = -b - np.sqrt(np.where(hit, disc, 0.0))
+    hit &= t1 >= 0.0
+    np.minimum.at(out, ray[hit], t1[hit])
+    return out
 
 
 @dataclass(frozen=True)
@@ -179,11 +341,14 @@ def polygon_from(points: Sequence[Sequence[float]]) -> Polygon:
 
 def obstacles_from(specs: Iterable[Any]) -> tuple[Obstacle, ...]:
     """The world's obstacles from a mission's ``obstacles`` entries (each with one of
-    ``circle``, ``polygon`` or ``inclusion`` set, as :class:`vfmav.mission.ObstacleSpec`)."""
+    ``circle`` (which may move: ``velocity_m_s``), ``polygon`` or ``inclusion`` set, as
+    :class:`vfmav.mission.ObstacleSpec`)."""
     out: list[Obstacle] = []
     for o in specs:
         if o.circle is not None:
-            out.append(Circle(o.circle.centre_m[0], o.circle.centre_m[1], o.circle.radius_m))
+            c = o.circle
+            vn, ve = c.velocity_m_s
+            out.append(Circle(c.centre_m[0], c.centre_m[1], c.radius_m, float(vn), float(ve)))
         elif o.polygon is not None:
             out.append(polygon_from(o.polygon.vertices_m))
         elif o.inclusion is not None:

@@ -14,9 +14,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from vfmav.geo import Home
+from vfmav.geo import Home, to_ned
 from vfmav.mavlink import codec as mc
 from vfmav.sectors import Sector, sector_points
+from vfmav.traffic import Track
 
 log = logging.getLogger(__name__)
 ATTITUDE_MAX_AGE_S = 0.25
@@ -61,6 +62,8 @@ class TelemetryCounters:
     duplicates: int = 0
     restarts: int = 0
     poses: int = 0
+    traffic: int = 0
+    """GLOBAL_POSITION_INT of other vehicles taken (:meth:`Telemetry.traffic`)."""
 
 
 class Telemetry:
@@ -78,7 +81,14 @@ class Telemetry:
         self._last_pos_t: float | None = None
         self._points: dict[tuple[str, int], tuple[float, list[tuple[float, float]]]] = {}
         self._sectors: dict[int, tuple[float, Sector]] = {}
+        self._traffic: dict[int, Track | tuple[float, float, float, float, float]] = {}
+        """Other vehicles by system id: placed (a :class:`Track`), or while the origin is
+        unknown (our autopilot time when heard, lat, lon (deg), vn, ve (m/s))."""
         self.counters = TelemetryCounters()
+        self._vehicles: set[int] = set()
+        """Other systems whose autopilot heartbeat was heard (a shared link's vehicles)."""
+        self.scans = 0
+        """OBSTACLE_DISTANCE scans taken (a new one since the last step is a fresh scan)."""
         self.restarted = False
         self.statustexts: list[str] = []
         self.loop_delay_s: float | None = None
@@ -99,13 +109,74 @@ class Telemetry:
             return True
         if src == self.system and comp == self.component:
             return True
+        if src != self.system and msg.get_type() == "GLOBAL_POSITION_INT":
+            self._other_vehicle(msg)
+            return False
         return self._foreign(msg)
 
+    def _other_vehicle(self, msg: Any) -> None:
+        """Another vehicle's position, heard through a router (traffic, not telemetry): kept
+        as heard, stamped with our autopilot time of then, and placed in this autopilot's local
+        NED about its origin when :meth:`traffic` first reads it."""
+        values = (msg.lat, msg.lon, msg.vx, msg.vy)
+        if not all(math.isfinite(v) for v in values) or (msg.lat == 0 and msg.lon == 0):
+            return
+        t = self.pose.t_s if self.pose is not None else 0.0
+        sysid = int(msg.get_srcSystem())
+        # placed when next read (several may come between two poses: only the newest is)
+        self._traffic[sysid] = (
+            t,
+            mc.e7_to_deg(msg.lat),
+            mc.e7_to_deg(msg.lon),
+            msg.vx / 100.0,
+            msg.vy / 100.0,
+        )
+        self.counters.traffic += 1
+
+    def _placed(self, sysid: int, raw: tuple[float, float, float, float, float]) -> Track:
+        assert self.home is not None
+        t, lat, lon, vn, ve = raw
+        north, east = to_ned(self.home, lat, lon)
+        return Track(f"vehicle {sysid}", t, north, east, vn, ve)
+
+    def traffic(self, now_s: float, max_age_s: float) -> list[Track]:
+        """The other vehicles heard within ``max_age_s`` of autopilot time, in this
+        autopilot's local NED (none while its origin is unknown), each stamped with our
+        autopilot time when it was heard."""
+        if self.home is None or not self._traffic:
+            return []
+        out = []
+        for sysid, heard in list(self._traffic.items()):
+            if not isinstance(heard, Track):
+                heard = self._traffic[sysid] = self._placed(sysid, heard)
+            if now_s - heard.t_s > max_age_s or heard.t_s > now_s + RESTART_BACKSTEP_S:
+                del self._traffic[sysid]
+                continue
+            out.append(heard)
+        return out
+
     def _foreign(self, msg: Any) -> bool:
-        if msg.get_type() in ("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"):
+        kind = msg.get_type()
+        src = msg.get_srcSystem()
+        if kind == "HEARTBEAT" and (
+            msg.autopilot != mc.MAV_AUTOPILOT_INVALID and msg.type not in NON_AUTOPILOT_TYPES
+        ):
+            self._vehicles.add(src)  # another vehicle's autopilot
+        if kind in ("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"):
             return False  # a GCS or peer being itself: not telemetry, not a threat
-        key = f"{msg.get_srcSystem()}/{msg.get_srcComponent()}"
+        key = f"{src}/{msg.get_srcComponent()}"
         n = self.counters.foreign.get(key, 0)
+        if src in self._traffic or src in self._vehicles:  # another vehicle: a fleet's link
+            other = f"system {src}"
+            if other not in self.counters.foreign:
+                self.counters.foreign[other] = 0
+                log.info(
+                    "%s, another vehicle, is on this link too (a shared link): only its "
+                    "GLOBAL_POSITION_INT is read",
+                    other,
+                )
+            self.counters.foreign[key] = n + 1
+            return False
         if n == 0 or n in (10, 1000):
             log.warning(
                 "ignoring %s from system %s (not the autopilot %s/%s)",
@@ -162,6 +233,7 @@ class Telemetry:
                 return None
             t = self.pose.t_s if self.pose is not None else 0.0  # time_usec may be any clock
             self._points[("od", 0)] = (t, pts)
+            self.scans += 1
         elif kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 > 0:
             # our request carried the autopilot time of our newest pose (ns); the answer its
             # clock when it arrived: the age of the loop, in the autopilot's own time

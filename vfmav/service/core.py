@@ -36,6 +36,7 @@ from vfmav.mavlink.autopilot import AutopilotLimits, Profile
 from vfmav.mavlink.telemetry import Pose, Telemetry
 from vfmav.mission import ServiceSpec
 from vfmav.monitor import Monitor
+from vfmav.traffic import Track
 
 LINK_WINDOW_S = 5.0
 TIMESYNC_PERIOD_S = 1.0
@@ -46,6 +47,8 @@ RECOVER_HEALTHY_S = 1.0
 """After a fail-safe or a restart the pose must have been fresh for this long (autopilot
 time) before the guided mode is asked for again."""
 WARN_EVERY_S = 5.0
+TRAFFIC_QUIET_S = 2.0
+"""A conflict with traffic is over (and said so) once its force has not pushed this long."""
 
 
 class Phase(enum.Enum):
@@ -197,6 +200,14 @@ class ServiceCore:
         """Their rate (lower than the mission's on a slow link)."""
         self.blocked: Blocked | None = None
         """The guidance found the way blocked and the vehicle has stopped: the run ends."""
+        self.traffic_heard: set[str] = set()
+        """The other vehicles heard so far (each said once)."""
+        self.avoiding: dict[str, float] = {}
+        """The tracks the traffic force pushed against in this conflict, and when it last did."""
+        self.min_traffic_m = math.inf
+        """The least distance to another vehicle or moving obstacle over the run."""
+        self.scans_taken = 0
+        """The telemetry's scan count at the last step (a higher one now: a fresh scan)."""
 
     # -- set-up (the shell's procedures) ----------------------------------------------------
     def begin(self, scenario: Scenario, limits: AutopilotLimits, yaw_lag_s: float) -> None:
@@ -423,7 +434,12 @@ class ServiceCore:
         if avoid and sc.known.obstacles:  # the fence: scanned as if it were seen
             x, y, psi = state.x_m, state.y_m, state.heading_rad
             points = [*points, *sc.scanner.points(sc.known, x, y, psi)]
-        step = self.guidance.step(t, state, points, dt, sectors)
+        tracks = self._traffic(pose, t) if sc.traffic is not None else ()
+        fresh = self.tel.scans != self.scans_taken
+        self.scans_taken = self.tel.scans
+        step = self.guidance.step(t, state, points, dt, sectors, tracks, fresh)
+        if sc.traffic is not None:
+            self._say_traffic(t, step)
         cmd = step.command
         stopped = bool(cmd.extra.get("creep_stopped"))
         if stopped != self.creep_stopped:
@@ -559,6 +575,67 @@ class ServiceCore:
             f"mission {m.name} starts (t0 = {pose.t_s:.2f} s autopilot time, "
             f"anchor {self.svc.anchor})",
         )
+
+    def _traffic(self, pose: Pose, t: float) -> list[Track]:
+        """The other vehicles heard, brought to the pose's instant, in the mission frame and
+        on the mission clock ``t``."""
+        timeout = self.scenario.mission.avoidance.vehicles.timeout_s
+        if self.tel.home is None and self.tel.counters.traffic and not self.traffic_heard:
+            self.traffic_heard.add("")
+            self._say(
+                logging.ERROR,
+                "TRAFFIC: other vehicles are heard but the autopilot sent no GPS_GLOBAL_ORIGIN "
+                "to place them about: they are NOT avoided",
+            )
+        out = []
+        reach = self.scenario.traffic.range_m if self.scenario.traffic is not None else 0.0
+        for heard in self.tel.traffic(pose.t_s, timeout):
+            if heard.key not in self.traffic_heard:
+                self.traffic_heard.add(heard.key)
+                self._say(
+                    logging.INFO,
+                    f"TRAFFIC: {heard.key} heard (GLOBAL_POSITION_INT) at "
+                    f"N{heard.x_m:.1f} E{heard.y_m:.1f}: it will be kept "
+                    f"{self.scenario.mission.avoidance.d_saf_m:g} m (d_saf) away",
+                )
+            age = pose.t_s - heard.t_s
+            x = heard.x_m + heard.vn_m_s * age
+            y = heard.y_m + heard.ve_m_s * age
+            if abs(x - pose.x_m) > reach or abs(y - pose.y_m) > reach:
+                continue  # out of range: the force would ignore it
+            vn, ve = heard.vn_m_s, heard.ve_m_s
+            if self.frame is not None:
+                px, py, ph, sx, sy, sh = self.frame
+                c, s = math.cos(sh - ph), math.sin(sh - ph)
+                dx, dy = x - px, y - py
+                x, y = sx + c * dx - s * dy, sy + s * dx + c * dy
+                vn, ve = c * vn - s * ve, s * vn + c * ve
+            out.append(Track(heard.key, t, x, y, vn, ve, heard.radius_m))
+        return out
+
+    def _say_traffic(self, t: float, step: Step) -> None:
+        """Say when the traffic force starts pushing against another vehicle or a moving
+        obstacle (once per conflict with each), and when it has not pushed for
+        :data:`TRAFFIC_QUIET_S`; keep the least distance to any."""
+        tr = step.traffic
+        self.min_traffic_m = min(self.min_traffic_m, tr.nearest_m)
+        if tr.key:
+            if tr.key not in self.avoiding:
+                self._say(
+                    logging.WARNING,
+                    f"TRAFFIC: avoiding {tr.key} at t = {t:.1f} s: {tr.nearest_m:.1f} m away "
+                    f"now, {tr.closest_m:.1f} m at the closest in {tr.t_closest_s:.1f} s on the "
+                    "present courses",
+                )
+            self.avoiding[tr.key] = t
+            return
+        if self.avoiding and t - max(self.avoiding.values()) > TRAFFIC_QUIET_S:
+            self._say(
+                logging.INFO,
+                f"TRAFFIC: clear of {', '.join(self.avoiding)} at t = {t:.1f} s (least distance "
+                f"{self.min_traffic_m:.1f} m)",
+            )
+            self.avoiding.clear()
 
     def _mission_frame(self, pose: Pose) -> VehicleState:
         x, y, h = pose.x_m, pose.y_m, pose.heading_rad

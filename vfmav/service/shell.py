@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import contextvars
 import logging
 import math
 import struct
@@ -88,6 +89,26 @@ GCS_FLAG = "vfmav_gcs"
 """A log record with this attribute set is a line for the ground station (the core's Say)."""
 
 
+RUNNING: contextvars.ContextVar[GuidanceService | None] = contextvars.ContextVar(
+    "vfmav_service", default=None
+)
+"""The service whose task (or socket callback) is running: several services in one process
+(``vfmav fleet-demo``) each send only their own lines to their own vehicle, and log lines
+carry the service's label."""
+
+
+class LabelFilter(logging.Filter):
+    """Puts the running service's label (``Options.label``) in front of each line it logs."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        svc = RUNNING.get()
+        label = svc.opt.label if svc is not None else ""
+        if label and not getattr(record, "vfmav_labelled", False):
+            record.msg = f"[{label}] {record.msg}"
+            record.vfmav_labelled = True
+        return True
+
+
 class GcsText(logging.Handler):
     """The service's own lines for the ground station: every line the core says (phase
     changes, the mission's start and end, fail-safes, what the monitor sees) and every
@@ -103,6 +124,9 @@ class GcsText(logging.Handler):
         said = getattr(record, GCS_FLAG, False)
         if self._busy or not (said or record.levelno >= logging.WARNING):
             return
+        running = RUNNING.get()
+        if running is not None and running is not self.service:
+            return  # another service's line, for another vehicle
         self._busy = True  # a line logged while sending is not sent again
         try:
             self.service.statustext(record.levelno, record.getMessage())
@@ -133,6 +157,7 @@ class Options:
     signing: mc.Signing | None = None  # MAVLink 2 signing: sign all, accept only signed
     setpoint_form: SetpointForm | None = None  # None: the autopilot profile's
     keep_rows: int | None = KEEP_ROWS  # run-log rows held in memory (None: all)
+    label: str = ""  # put in front of this service's log lines (several in one process)
 
 
 @dataclass
@@ -419,9 +444,8 @@ class GuidanceService:
                     self.stats.first_step_wall = now
                 self.stats.last_step_wall = now
                 st = a.state
-                clearance = (
-                    self.world.clearance(st.x_m, st.y_m) if self.world.obstacles else math.inf
-                )
+                world = self.world.at(a.t_s) if self.world.moving else self.world
+                clearance = world.clearance(st.x_m, st.y_m) if world.obstacles else math.inf
                 self.log.append(a.t_s, st, a.step, clearance)
         elif isinstance(a, Timesync):
             self._send(self.codec.mav.timesync_encode(0, a.t_ns))
@@ -717,6 +741,8 @@ class GuidanceService:
             await self._download_mission()
         if initial and self.mission.reference.waypoints_deg:
             await self._get_home()
+        elif initial and self.core.scenario.traffic is not None:
+            await self._origin_for_traffic()
 
     async def _download_mission(self) -> None:
         """``reference.source: autopilot``: the autopilot's mission and fence, downloaded over
@@ -905,8 +931,8 @@ class GuidanceService:
             )
         return autopilot
 
-    async def _get_home(self) -> None:
-        for _ in range(5):
+    async def _request_origin(self, attempts: int) -> None:
+        for _ in range(attempts):
             if self.telemetry.home is not None:
                 break
             with contextlib.suppress(CommandError):
@@ -914,6 +940,16 @@ class GuidanceService:
                     self.target, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
                 )
             await asyncio.sleep(0.2)
+
+    async def _origin_for_traffic(self) -> None:
+        """Other vehicles' GLOBAL_POSITION_INT are placed about the autopilot's origin: ask for
+        it (a run goes on without; traffic heard is then not avoided, and the core says so)."""
+        await self._request_origin(2)
+        if self.telemetry.home is None:
+            log.info("the autopilot sent no GPS_GLOBAL_ORIGIN: other vehicles cannot be placed")
+
+    async def _get_home(self) -> None:
+        await self._request_origin(5)
         if self.telemetry.home is None:
             raise ServiceError(
                 "the mission's waypoints are in degrees but the autopilot sent no GPS_GLOBAL_ORIGIN"
@@ -982,6 +1018,7 @@ class GuidanceService:
 
     async def run(self) -> str:
         """Run until the mission ends (or is cancelled); always leaves the vehicle stopped."""
+        RUNNING.set(self)  # this task's context, and the socket callbacks opened from it
         if self.opt.out is not None:
             self.tlog = (self.opt.out / f"{self.mission.name}.tlog").open("wb")
         await self.endpoint.open(self.on_data)
