@@ -1083,13 +1083,13 @@ def plot_compare(vehicle: str, name: str, out: Path, runs: list[tuple[str, Path]
         ax.plot(t, sc.path.distances(x, y), lw=1, label=label)
     ax_map.set_aspect("equal", adjustable="datalim")
     ax_map.set_title(f"{vehicle}: {name}, map (north up)")
-    ax_map.legend(fontsize=8)
     ax.set_yscale("symlog", linthresh=0.1)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("cross-track (m)")
     ax.set_title("distance to the path")
-    ax.legend(fontsize=8)
     for a in (ax_map, ax):
+        if a.get_legend_handles_labels()[0]:  # a run that left no CSV draws nothing
+            a.legend(fontsize=8)
         a.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out / f"{vehicle}_{name}.png", dpi=100)
