@@ -631,6 +631,13 @@ def fly_identify(v: Vehicle, b: Booted, m: Any, out: Path, speedup: float) -> Ro
     return row
 
 
+def step_csv(folder: Path, name: str) -> Path | None:
+    """The per-step CSV of the run of mission ``name`` in ``folder`` (not the sensed points'
+    CSV beside it), or None."""
+    got = sorted(p for p in folder.glob(f"{name}_*.csv") if not p.stem.endswith("_sensed"))
+    return got[0] if got else None
+
+
 def fly_model_obstacles(v: Vehicle, name: str, method: str, out: Path) -> Row:
     """An obstacle layout in the built-in SITL (lockstep demo) as the mission gives it: its
     preset vehicle, its ``sitl.proximity: ardupilot`` searching the fence as ArduPilot's SITL
@@ -651,7 +658,11 @@ def fly_model_obstacles(v: Vehicle, name: str, method: str, out: Path) -> Row:
     (out / "vfmav.log").write_text(r.stderr)
     if not r.stdout.strip():
         return filled(row, r, name, out)
-    return filled(row, r, name, next(out.glob(f"{name}_*.csv")))
+    csv_path = step_csv(out, name)
+    if csv_path is None:
+        row.note = f"no per-step CSV in {out}"
+        return row
+    return filled(row, r, name, csv_path)
 
 
 def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
@@ -689,7 +700,11 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     (out / "vfmav.log").write_text(r.stderr)
     if not r.stdout.strip():
         return filled(row, r, name, out)
-    return filled(row, r, name, next(out.glob(f"{name}_*.csv")))
+    csv_path = step_csv(out, name)
+    if csv_path is None:
+        row.note = f"no per-step CSV in {out}"
+        return row
+    return filled(row, r, name, csv_path)
 
 
 def _mission_items(
@@ -1268,8 +1283,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in v.obstacle_missions:
                 found: list[tuple[str, Path]] = []
                 for meth in ("vf", "vf-noavoid", "model", "model-noavoid"):
-                    got = sorted((args.out / v.key / f"{name}_{meth}").glob(f"{name}_*.csv"))
-                    found += [(meth, got[0])] if got else []
+                    got = step_csv(args.out / v.key / f"{name}_{meth}", name)
+                    found += [(meth, got)] if got is not None else []
                 if found:
                     plot_compare(v.key, name, args.out, found)
             for name in v.missions:

@@ -82,7 +82,10 @@ def test_a_u_shaped_trap_is_not_entered_and_the_car_stops_blocked(tmp_path: Path
     x, y = a[:, COLUMNS.index("x_m")], a[:, COLUMNS.index("y_m")]
     assert not ((x > 28.0) & (abs(y) < 6.0)).any()
     assert r.metrics["collisions"] == 0
-    assert r.blocked is not None and "crept" in r.blocked.why
+    # (by the trap rules: a creep of CREEP_MAX_S with the U in view, or no progress along the
+    # path in NO_PROGRESS_S, whichever comes first)
+    assert r.blocked is not None
+    assert "crept" in r.blocked.why or "no progress along the path" in r.blocked.why
     assert abs(a[-1, COLUMNS.index("speed_m_s")]) < 0.05
 
 
@@ -121,3 +124,33 @@ def test_the_brake_caps_the_speed_before_an_obstacle_ahead_then_blocks(tmp_path:
     # AND the same point beside the corridor does not brake
     free = guidance.Guidance(sc).step(5.0, state, [(5.0, math.radians(40.0))]).command
     assert "brake" not in free.extra
+
+
+def test_a_car_circling_in_front_of_an_obstacle_is_stopped_for_no_progress(
+    tmp_path: Path,
+) -> None:
+    # GIVEN a car driven round a 4 m circle at 2 m/s in front of the wall (no creep ever
+    # lasts: it is moving), the wall's point 8 m off to the side in view all the while
+    sc = guidance.build(mission.load(layout(tmp_path, WALL)))
+    g = guidance.Guidance(sc)
+    seen = [(8.0, math.radians(60.0))]
+    t, dt = 0.0, 0.04
+    while g.blocked is None and t < 40.0:
+        a = t * 2.0 / 4.0  # the angle round the circle
+        state = guidance.reported_state(
+            20.0 + 4.0 * math.sin(a),
+            4.0 - 4.0 * math.cos(a),
+            a,
+            2.0 * math.cos(a),
+            2.0 * math.sin(a),
+        )
+        g.step(t, state, seen, dt)
+        t += dt
+    # THEN it is stopped BLOCKED once it has not got 2 m further along in 15 s
+    assert g.blocked is not None and "no progress along the path" in g.blocked.why
+    assert guidance.NO_PROGRESS_S < g.blocked.t_s < guidance.NO_PROGRESS_S + 5.0
+    # AND a car that drives on along its path past the same point is never stopped by it
+    go = guidance.Guidance(sc)
+    for i in range(int(30.0 / dt)):
+        go.step(i * dt, guidance.reported_state(i * dt * 0.5, 0.0, 0.0, 0.5, 0.0), seen, dt)
+    assert go.blocked is None

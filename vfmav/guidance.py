@@ -48,6 +48,12 @@ that loses it for a moment, as a sector's single ray does, does not make the veh
 again)."""
 CRAWL_M_S = 0.25
 """The brake's cap below this: the way ahead is blocked (:meth:`Guidance._brake`)."""
+NO_PROGRESS_S = 15.0
+PROGRESS_M = 2.0
+"""A vehicle whose reference moves on, with obstacles in view, that has not got
+:data:`PROGRESS_M` further along its path in :data:`NO_PROGRESS_S` is trapped (circling or
+weaving in front of what it cannot get round, where no single creep lasts long enough to
+tell): the way is blocked (:meth:`Guidance._brake`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -316,6 +322,9 @@ class Guidance:
         self.creep_seen = False  # obstacles were in view during this creep
         self._no_creep = dataclasses.replace(scenario.gains, creep_speed_m_s=0.0)
         self.creep_from_m = 0.0  # the path position where this creep began
+        self.progress_from_m = -math.inf  # the path position the progress window began at
+        self.progress_t = 0.0  # when it began
+        self.progress_seen = False  # obstacles were in view during the window
         self.blocked: Blocked | None = None
         """Set once the way is found blocked (:meth:`_blocked`): from then on every step is a
         stop, until the run ends."""
@@ -331,6 +340,8 @@ class Guidance:
         self.creep_side = 0.0
         self.creep_s = 0.0
         self.creep_seen = False
+        self.progress_from_m = -math.inf
+        self.progress_seen = False
         self.obstacle_side = "none"
         self.sector_map.reset()
         self.traffic_sides.reset()
@@ -400,6 +411,7 @@ class Guidance:
         points: Sequence[tuple[float, float]],
         av: AvoidanceParams,
         s_m: float,
+        moving_on: bool,
     ) -> law.Command:
         """The brake the lateral repulsion lacks. The nearest point in the corridor ahead
         (``avoidance.width_m`` wide) caps the speed at the one from which the vehicle still
@@ -408,9 +420,13 @@ class Guidance:
         :data:`CRAWL_M_S`, or a vehicle that cannot pivot has crept
         :data:`vfmav.law.CREEP_MAX_S` with obstacles in view during the creep (a trap, or a
         way round it cannot find), the way is blocked: :attr:`blocked` is set and the
-        vehicle stopped."""
+        vehicle stopped. So it is when the reference is ``moving_on`` and the vehicle, with
+        obstacles in view, makes no progress along the path (:data:`NO_PROGRESS_S`)."""
         seen = [p for p in points if p[0] <= av.range_m]
         self.creep_seen = bool(self.creep_s and (self.creep_seen or seen))
+        if not moving_on or s_m >= self.progress_from_m + PROGRESS_M:
+            self.progress_from_m, self.progress_t, self.progress_seen = s_m, t_s, False
+        self.progress_seen = self.progress_seen or bool(seen)
         hit = obstacle.in_the_way(seen, av.width_m, av.range_m) if seen else None
         why = ""
         if hit is not None:
@@ -429,6 +445,11 @@ class Guidance:
             why = (
                 f"crept {law.CREEP_MAX_S:g} s with obstacles in view without turning toward "
                 f"its reference ({s_m - self.creep_from_m:.1f} m on along the path): stopped"
+            )
+        if not why and self.progress_seen and t_s - self.progress_t > NO_PROGRESS_S:
+            why = (
+                f"no progress along the path in {NO_PROGRESS_S:g} s with obstacles in view "
+                f"(less than {PROGRESS_M:g} m on from {self.progress_from_m:.1f} m): stopped"
             )
         if not why:
             return cmd
@@ -534,7 +555,8 @@ class Guidance:
             if self.blocked is not None:
                 cmd = law.brake(cmd)
             elif sc.avoidance is not None and g.form == "autopilot":
-                cmd = self._brake(t_s, cmd, obstacle_points, sc.avoidance, match.s_m)
+                moving_on = ref.speed_m_s > 0.0 and not match.at_end
+                cmd = self._brake(t_s, cmd, obstacle_points, sc.avoidance, match.s_m, moving_on)
             if self.blocked is None and self.creep_s > law.CREEP_MAX_S:
                 # crept and did not turn, nothing in view: stop instead
                 cmd = law.stop(cmd, self.limits, v_prev(prev, state), dt)
