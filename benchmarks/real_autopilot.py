@@ -679,7 +679,8 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     data = yaml.safe_load((ROOT / "configs" / f"{name}.yaml").read_text())
     block = vehicle_block(result)
     given = data.get("vehicle", {})
-    block["start"] = given.get("start", {})
+    # the real SITL starts every run at rest, whatever speed the mission starts offline at
+    block["start"] = {**given.get("start", {}), "speed_m_s": 0.0}
     cap = given.get("limits", {}).get("speed_max_m_s")
     if cap is not None and trajectory_cap(v, name) is not None:
         block["limits"]["speed_max_m_s"] = float(cap)  # make real raised the autopilot's cap

@@ -6,7 +6,9 @@ exit status of a run that did not go as commanded."""
 from __future__ import annotations
 
 import csv
+import logging
 import math
+import struct
 import time
 from pathlib import Path
 from typing import Any
@@ -16,6 +18,7 @@ from pymavlink import mavutil
 from sitl_harness import ROOT, cli, command, connect, recv, sitl
 
 from vfmav.fleet import is_fleet_file
+from vfmav.service.shell import GuidanceService
 
 pytestmark = pytest.mark.e2e
 mav = mavutil.mavlink
@@ -271,3 +274,21 @@ def test_rover_paths_on_the_px4_personality_end_on_track_and_followed(name: str)
     code, m, err = demo_run(str(ROOT / "configs" / f"{name}.yaml"), "--autopilot", "px4")
     assert code == 0, err[-2000:]
     assert m["on_track"] is True and m["not_following"] == []
+
+
+def test_a_limit_read_back_as_a_float32_is_not_called_beyond_the_autopilot(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # GIVEN a mission whose speed limit is the autopilot's own WP_SPEED, as identify measured
+    # it (5.007028675059904), and the parameter as it comes back over MAVLink (a float32)
+    mine = 5.007028675059904
+    theirs = struct.unpack("<f", struct.pack("<f", mine))[0]
+    assert theirs != mine
+    with caplog.at_level(logging.WARNING):
+        got = GuidanceService._plan_with("speed", mine, theirs, "m/s", "f", "WP_SPEED")
+    # THEN the mission's limit stands, and no AUTOPILOT LIMIT is said
+    assert got == mine and "AUTOPILOT LIMIT" not in caplog.text
+    # AND a limit clearly beyond the autopilot's still is, once
+    with caplog.at_level(logging.WARNING):
+        got = GuidanceService._plan_with("speed", 6.0, theirs, "m/s", "f", "WP_SPEED")
+    assert got == theirs and caplog.text.count("AUTOPILOT LIMIT") == 1

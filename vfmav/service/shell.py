@@ -906,7 +906,12 @@ class GuidanceService:
         field_name: str,
         source: str | None,
     ) -> float:
-        if autopilot is None or mission <= autopilot:
+        # a parameter comes as a float32: the mission's own value read back is not beyond it
+        if (
+            autopilot is None
+            or mission <= autopilot
+            or math.isclose(mission, autopilot, rel_tol=1e-6)
+        ):
             return mission
         given = source or "?"
         plan = f"the autopilot allows {autopilot:g} {unit} ({given}): planning with {autopilot:g}"
