@@ -10,9 +10,10 @@ import logging
 from pathlib import Path
 
 import pytest
+import yaml
 from conftest import config, vfmav
 
-from vfmav import fleet
+from vfmav import fleet, mission
 from vfmav.guidance import build
 from vfmav.mavlink.link import endpoint
 from vfmav.service import GuidanceService, Options
@@ -90,3 +91,29 @@ def test_services_in_one_process_send_only_their_own_lines_to_their_vehicle() ->
         for h in handlers:
             logger.removeHandler(h)
     assert sent == {v.name: [f"from {v.name}"] for v in f.vehicles}
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        # the fleet's shared obstacles are named where they are written, not in each mission
+        ("d['obstacles'] = [{'circle': {'centre_m': [1, 2], 'radius_m': 2, 'velocity_m_s': [1]}}]",
+         "obstacles[0].circle.velocity_m_s"),
+        # so is a default no vehicle's mission overrides
+        ("d['defaults']['guidance']['c'] = -1", "defaults.guidance.c"),
+        # and a vehicle's own value is its mission's
+        ("d['vehicles'][1]['mission']['guidance'] = {'k': -1}", "vehicles[1].mission.guidance.k"),
+        ("d['vehicles'][0]['mission']['obstacles'] = [{'circle': {'centre_m': [5, 5], 'radius_m': -2}}]",
+         "vehicles[0].mission.obstacles[0].circle"),
+    ],
+)  # fmt: skip
+def test_a_bad_field_is_named_where_the_fleet_file_gives_it(
+    tmp_path: Path, change: str, named: str
+) -> None:
+    d = yaml.safe_load(config("fleet_head_on").read_text())
+    exec(change)
+    path = tmp_path / "f.yaml"
+    path.write_text(yaml.safe_dump(d))
+    with pytest.raises(mission.MissionError) as e:
+        fleet.load(path)
+    assert e.value.where.startswith(named), str(e.value)

@@ -214,7 +214,9 @@ def from_dict(
         try:
             m = mission_mod.from_dict(merged, mission_source)
         except MissionError as exc:
-            inner = f"{where}.mission.{exc.where}" if exc.where else f"{where}.mission"
+            inner = _origin(
+                exc.where, where, mission_data, defaults, len(merged["obstacles"]) - len(obstacles)
+            )
             if exc.source != source:  # the vehicle's own mission file
                 raise MissionError(
                     exc.source, exc.where, f"{exc.message} ({source}: {where})"
@@ -225,6 +227,40 @@ def from_dict(
     if len(homes) > 1:
         raise _fail(source, "home", "the vehicles' missions have different sitl.home: give one")
     return Fleet(name, source, tuple(vehicles), endpoint, body, duration, description)
+
+
+def _origin(
+    field: str,
+    where: str,
+    own: Mapping[str, Any],
+    defaults: Mapping[str, Any],
+    own_obstacles: int,
+) -> str:
+    """Where in the fleet file the merged mission's bad ``field`` was written: the fleet's
+    shared ``obstacles`` (after the vehicle's own ``own_obstacles`` in the merged list), its
+    ``defaults`` when the vehicle's mission does not give that key, else the vehicle's
+    mission (``where``)."""
+    if not field:
+        return f"{where}.mission"
+    head, _, rest = field.partition(".")
+    if head.startswith("obstacles[") and head.endswith("]"):
+        k = head[len("obstacles[") : -1]
+        if k.isdigit() and int(k) >= own_obstacles:
+            return f"obstacles[{int(k) - own_obstacles}]" + (f".{rest}" if rest else "")
+    elif not _gives(own, field) and _gives(defaults, field):
+        return f"defaults.{field}"
+    return f"{where}.mission.{field}"
+
+
+def _gives(data: Mapping[str, Any], field: str) -> bool:
+    """Whether ``data`` holds the key path ``field`` (``a.b[2].c``: as far as mappings go)."""
+    node: Any = data
+    for part in field.split("."):
+        key = part.split("[", 1)[0]
+        if not isinstance(node, Mapping) or key not in node:
+            return False
+        node = node[key]
+    return True
 
 
 def _mission_data(
