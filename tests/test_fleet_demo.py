@@ -103,7 +103,8 @@ def test_services_in_one_process_send_only_their_own_lines_to_their_vehicle() ->
         ("d['defaults']['guidance']['c'] = -1", "defaults.guidance.c"),
         # and a vehicle's own value is its mission's
         ("d['vehicles'][1]['mission']['guidance'] = {'k': -1}", "vehicles[1].mission.guidance.k"),
-        ("d['vehicles'][0]['mission']['obstacles'] = [{'circle': {'centre_m': [5, 5], 'radius_m': -2}}]",
+        ("d['vehicles'][0]['mission']['obstacles'] = "
+         "[{'circle': {'centre_m': [5, 5], 'radius_m': -2}}]",
          "vehicles[0].mission.obstacles[0].circle"),
     ],
 )  # fmt: skip
