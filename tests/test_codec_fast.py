@@ -197,3 +197,15 @@ def test_a_signing_codec_leaves_every_frame_to_pymavlinks_signature_check() -> N
     sender = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     wire = sender.attitude_encode(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(sender)
     assert codec.feed(wire) == [] and codec.stats.unsigned == 1
+
+
+def test_the_pure_python_crc_fallback_is_the_fast_crc() -> None:
+    # the codec's CRC without fastcrc (an older pymavlink) is pymavlink's X.25, continued
+    # from a given value as the codec uses it (frame, then the message's extra byte)
+    fast = pytest.importorskip("fastcrc.crc16").mcrf4xx
+    rng = random.Random(7)
+    for _ in range(200):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 60)))
+        extra = bytes((rng.randrange(256),))
+        assert mc.x25_crc(extra, mc.x25_crc(data, 0xFFFF)) == fast(extra, fast(data, 0xFFFF))
+    assert mc.x25_crc(b"123456789") == 0x6F91  # the X.25 (MCRF4XX) check value

@@ -225,12 +225,21 @@ PLAIN = _plain_messages()
 LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG, ...):
 what :class:`Codec` reads and writes itself on an unsigned link (see :meth:`Codec.feed`)."""
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
-try:  # pymavlink's own CRC (fastcrc is a dependency of pymavlink >= 2.4.41)
-    from fastcrc.crc16 import mcrf4xx as _crc16
-except ImportError:  # an older pymavlink: its pure-Python X.25 CRC, the same function
 
-    def _crc16(data: bytes) -> int:  # type: ignore[misc]  # same function, other source
-        return int(mavlink2.x25crc(data).crc)
+
+def x25_crc(data: bytes, crc: int | None = 0xFFFF) -> int:
+    """MAVLink's X.25 CRC of ``data`` continued from ``crc``, by pymavlink's pure-Python
+    class: what :data:`_crc16` is when fastcrc is not installed."""
+    x = mavlink2.x25crc()
+    x.crc = 0xFFFF if crc is None else crc
+    x.accumulate(data)
+    return int(x.crc)
+
+
+try:  # pymavlink's own fast CRC (fastcrc is a dependency of pymavlink >= 2.4.41)
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # an older pymavlink: the same function in pure Python
+    _crc16 = x25_crc  # type: ignore[assignment]  # the same function, typed apart
 
 
 class Codec:
@@ -268,7 +277,7 @@ class Codec:
         """Parse bytes; return complete valid messages (bad frames are counted, not raised)."""
         self.stats.bytes_in += len(data)
         mav = self.mav
-        if self._session is not None or mav.buf:  # signing, or pymavlink holds a partial frame
+        if self._session is not None or mav.buf_len():  # signing, or pymavlink holds a part
             return self._parse(data)
         if type(data) is not bytes:  # a bytearray or memoryview: the frames keep copies
             data = bytes(data)
