@@ -603,13 +603,7 @@ class ServiceCore:
             y = heard.y_m + heard.ve_m_s * age
             if abs(x - pose.x_m) > reach or abs(y - pose.y_m) > reach:
                 continue  # out of range: the force would ignore it
-            vn, ve = heard.vn_m_s, heard.ve_m_s
-            if self.frame is not None:
-                px, py, ph, sx, sy, sh = self.frame
-                c, s = math.cos(sh - ph), math.sin(sh - ph)
-                dx, dy = x - px, y - py
-                x, y = sx + c * dx - s * dy, sy + s * dx + c * dy
-                vn, ve = c * vn - s * ve, s * vn + c * ve
+            x, y, vn, ve, _ = self._to_mission(x, y, heard.vn_m_s, heard.ve_m_s)
             out.append(Track(heard.key, t, x, y, vn, ve, heard.radius_m))
         return out
 
@@ -637,17 +631,22 @@ class ServiceCore:
             )
             self.avoiding.clear()
 
+    def _to_mission(
+        self, x: float, y: float, vx: float, vy: float
+    ) -> tuple[float, float, float, float, float]:
+        """A position and velocity in the autopilot's local NED, in the mission frame (the
+        anchor's rotation and shift); last, the rotation (rad) a heading takes."""
+        if self.frame is None:
+            return x, y, vx, vy, 0.0
+        px, py, ph, sx, sy, sh = self.frame
+        rot = sh - ph
+        c, s = math.cos(rot), math.sin(rot)
+        dx, dy = x - px, y - py
+        return sx + c * dx - s * dy, sy + s * dx + c * dy, c * vx - s * vy, s * vx + c * vy, rot
+
     def _mission_frame(self, pose: Pose) -> VehicleState:
-        x, y, h = pose.x_m, pose.y_m, pose.heading_rad
-        vx, vy = pose.vx_m_s, pose.vy_m_s
-        if self.frame is not None:
-            px, py, ph, sx, sy, sh = self.frame
-            rot = sh - ph
-            c, s = math.cos(rot), math.sin(rot)
-            dx, dy = x - px, y - py
-            x, y = sx + c * dx - s * dy, sy + s * dx + c * dy
-            vx, vy = c * vx - s * vy, s * vx + c * vy
-            h = h + rot
+        x, y, vx, vy, rot = self._to_mission(pose.x_m, pose.y_m, pose.vx_m_s, pose.vy_m_s)
+        h = pose.heading_rad + rot
         return reported_state(x, y, math.atan2(math.sin(h), math.cos(h)), vx, vy)
 
     def _timesync(self, pose: Pose) -> None:
