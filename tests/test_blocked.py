@@ -154,3 +154,18 @@ def test_a_car_circling_in_front_of_an_obstacle_is_stopped_for_no_progress(
     for i in range(int(30.0 / dt)):
         go.step(i * dt, guidance.reported_state(i * dt * 0.5, 0.0, 0.0, 0.5, 0.0), seen, dt)
     assert go.blocked is None
+
+
+def test_the_offline_sim_moves_a_mission_s_moving_obstacle(tmp_path: Path) -> None:
+    # GIVEN a 2 m circle on the path 40 m ahead at t = 0, going east at 4 m/s: long gone
+    # (and never within the 20 m scanner's reach) when the rover at 3 m/s gets there
+    moving = [{"circle": {"centre_m": [40, 0], "radius_m": 2, "velocity_m_s": [0, 4]}}]
+    r = sim.run(guidance.build(mission.load(layout(tmp_path, moving))))
+    # THEN the rover sees nothing and keeps to its path, the clearance measured to where the
+    # circle is at each instant (a standing circle there would have been swerved round)
+    free = sim.run(guidance.build(mission.load(layout(tmp_path, []))))
+    assert r.metrics["max_cross_track_m"] == pytest.approx(free.metrics["max_cross_track_m"])
+    assert r.metrics["min_obstacle_clearance_m"] > 20.0
+    still = [{"circle": {"centre_m": [40, 0], "radius_m": 2}}]
+    s = sim.run(guidance.build(mission.load(layout(tmp_path, still))))
+    assert s.metrics["max_cross_track_m"] > 2.0 and s.metrics["min_obstacle_clearance_m"] < 6.0

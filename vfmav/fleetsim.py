@@ -125,7 +125,7 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
         commands = []
         for i, (r, g, s) in enumerate(zip(runs, guidances, states, strict=True)):
             sc = r.scenario
-            world = sc.world.at(t) if sc.world.moving else sc.world
+            world = sc.world.at(t)
             others = [
                 Circle(o.x_m, o.y_m, body)
                 for j, o in enumerate(truth)

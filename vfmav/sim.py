@@ -41,11 +41,12 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
         vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
         draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
         m = measure(state, est, draws)
-        points = scanner.points(world, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
+        now = world.at(t)  # moving obstacles where they are at t (the world itself if none)
+        points = scanner.points(now, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
         step = guidance.step(
             t, reported_state(m.x_m, m.y_m, m.heading_rad, m.vx_m_s, m.vy_m_s), points
         )
-        clearance = world.clearance(vs.x_m, vs.y_m) if world.obstacles else math.inf
+        clearance = now.clearance(vs.x_m, vs.y_m) if world.obstacles else math.inf
         log.append(t, vs, step, clearance)
         if guidance.blocked is not None and abs(state.speed_m_s) < AT_REST_M_S:
             break  # stopped before what blocks the way: the run ends, as the service's does

@@ -444,7 +444,7 @@ class GuidanceService:
                     self.stats.first_step_wall = now
                 self.stats.last_step_wall = now
                 st = a.state
-                world = self.world.at(a.t_s) if self.world.moving else self.world
+                world = self.world.at(a.t_s)
                 clearance = world.clearance(st.x_m, st.y_m) if world.obstacles else math.inf
                 self.log.append(a.t_s, st, a.step, clearance)
         elif isinstance(a, Timesync):
