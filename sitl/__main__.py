@@ -23,6 +23,7 @@ from sitl.faults import LinkFaults
 from sitl.server import Pacing, SitlServer
 from sitl.server import UserError as UserError  # bad input (also vfmav.demo's)
 from sitl.worldfile import load_world
+from vfmav.fleet import Fleet
 from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Endpoint, LinkError, endpoint
@@ -218,10 +219,10 @@ async def serve(args: argparse.Namespace, ap: Autopilot) -> int:
     return 0
 
 
-async def serve_fleet(args: argparse.Namespace) -> int:
+async def serve_fleet(args: argparse.Namespace, fleet: Fleet) -> int:
     from sitl.fleet import open_fleet_server, run_fleet_server
 
-    server = await open_fleet_server(args)
+    server = await open_fleet_server(args, fleet)
     print(json.dumps(server.listening()), flush=True)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -242,8 +243,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.fleet:
             from sitl.fleet import load_fleet
 
-            load_fleet(args)  # bad input is said before anything opens
-            return asyncio.run(serve_fleet(args))
+            fleet = load_fleet(args)  # bad input is said before anything opens
+            return asyncio.run(serve_fleet(args, fleet))
         ap = load(args)
         return asyncio.run(serve(args, ap))
     except UserError as exc:
