@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sitl.autopilot import Autopilot, config_from
-from sitl.server import MAX_PARSERS, Pacer, Pacing, Reply, SitlServer, UserError
+from sitl.server import Pacer, Pacing, Reply, SitlServer, UserError, forward, parser_for
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Endpoint, LinkError, Peer, endpoint
 from vfmav.world import Circle, World
@@ -257,22 +257,15 @@ class FleetServer:
     def on_data_one(self, data: bytes, peer: Peer) -> None:
         """The shared port: parsed once, routed once, each message to the vehicle it is
         addressed to (or to all)."""
-        parser = self._parsers.get(peer)
-        if parser is None:
-            if len(self._parsers) >= MAX_PARSERS:
-                self._parsers.pop(next(iter(self._parsers)))
-            parser = self._parsers[peer] = mc.Codec(0, 0)
+        if peer not in self._parsers:
             for m in self.vehicles:  # every vehicle greets a new client, as a radio would
                 m.ap.greet(peer)
+        parser = parser_for(self._parsers, peer)
         before = parser.stats.bad_frames
-        ep = self.endpoints[0]
         for msg in parser.feed(data):
             target = getattr(msg, "target_system", 0)
             if target not in self._by_sysid:  # as an autopilot routes: not ours alone
-                raw = bytes(msg.get_msgbuf())
-                for other in ep.peers():
-                    if other != peer:
-                        ep.send(raw, other)
+                forward(msg, peer, self.endpoints[:1])
             try:
                 if target:
                     member = self._by_sysid.get(target)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +47,29 @@ class Pacing:
 def _resolve(fut: asyncio.Future[None]) -> None:
     if not fut.done():
         fut.set_result(None)
+
+
+def parser_for(
+    table: dict[Peer, mc.Codec], peer: Peer, signing: mc.Signing | None = None
+) -> mc.Codec:
+    """The parser of one client's bytes (a new one for a new client; at most
+    :data:`MAX_PARSERS` kept, the oldest forgotten)."""
+    parser = table.get(peer)
+    if parser is None:
+        if len(table) >= MAX_PARSERS:
+            table.pop(next(iter(table)))
+        parser = table[peer] = mc.Codec(0, 0, signing)
+    return parser
+
+
+def forward(msg: mc.Message, source: Peer, endpoints: Sequence[Endpoint]) -> None:
+    """A message not addressed to this vehicle alone, passed on unchanged to every other
+    client, as an autopilot routes."""
+    raw = bytes(msg.get_msgbuf())
+    for ep in endpoints:
+        for peer in ep.peers():
+            if peer != source:
+                ep.send(raw, peer)
 
 
 class Reply:
@@ -141,16 +164,9 @@ class SitlServer:
     # -- input ------------------------------------------------------------------------------
     def _parser(self, peer: Peer, table: dict[Peer, mc.Codec] | None = None) -> mc.Codec:
         table = self.parsers if table is None else table
-        parser = table.get(peer)
-        if parser is None:
-            if len(table) >= MAX_PARSERS:
-                table.pop(next(iter(table)))
-            # parsers check signatures (sharing the autopilot's signing state); the framers
-            # that only split the wire for the fault model leave that to the parsers
-            signing = self.ap.codec.signing if table is self.parsers else None
-            parser = mc.Codec(0, 0, signing)
-            table[peer] = parser
-        return parser
+        # parsers check signatures (sharing the autopilot's signing state); the framers that
+        # only split the wire for the fault model leave that to the parsers
+        return parser_for(table, peer, self.ap.codec.signing if table is self.parsers else None)
 
     def on_data(self, data: bytes, peer: Peer) -> None:
         if self.faults is None:
@@ -184,14 +200,8 @@ class SitlServer:
             self.flush()
 
     def _route(self, msg: mc.Message, source: Peer) -> None:
-        target = getattr(msg, "target_system", 0)
-        if target == self.ap.cfg.system_id:
-            return
-        raw = bytes(msg.get_msgbuf())
-        for ep in self.endpoints:
-            for peer in ep.peers():
-                if peer != source:
-                    ep.send(raw, peer)
+        if getattr(msg, "target_system", 0) != self.ap.cfg.system_id:
+            forward(msg, source, self.endpoints)
 
     def _send(self, data: bytes, peer: Peer | None) -> None:
         for ep in self.endpoints:
