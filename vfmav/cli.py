@@ -319,7 +319,7 @@ def fleet_outcome(fl: Any, summary: dict[str, Any], as_json: bool) -> int:
     problems = fleetsim.verdicts(fl, summary)
     for line in problems:
         print(f"vfmav: {line}", file=sys.stderr)
-    if any("BLOCKED" in p for p in problems):
+    if any(m.get("blocked_at_s") is not None for m in summary["vehicles"].values()):
         return EXIT_BLOCKED
     return EXIT_OFF_TRACK if problems else 0
 
@@ -608,7 +608,7 @@ def cmd_fleet_demo(args: argparse.Namespace) -> int:
     if speedup <= 0:
         raise UserError(f"--speedup {speedup}: must be > 0")
     lockstep = args.speedup is None and not args.real_time
-    from sitl.__main__ import UserError as SitlUserError
+    from sitl.server import UserError as SitlUserError
     from vfmav.service.shell import LabelFilter
 
     for handler in logging.getLogger().handlers:  # each service's lines name its vehicle
