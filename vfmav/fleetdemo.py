@@ -34,7 +34,6 @@ class FleetDemoResult:
     """Each vehicle's metrics (its service's, and how it came back after a conflict)."""
     errors: dict[str, str]
     """Vehicles whose service failed: the one-line reason."""
-    sitl_returncode: int
 
 
 def vehicle_metrics(svc: GuidanceService) -> dict[str, Any]:
@@ -106,13 +105,12 @@ async def run_fleet_demo(
                 errors[v.name] = str(r) or type(r).__name__
     finally:
         server.stopped.set()
-        code = 0
         try:
             await asyncio.wait_for(task, 10.0)
         except (TimeoutError, asyncio.CancelledError):
-            code = 1
+            log.warning("the fleet SITL did not stop within 10 s")
     metrics = {v.name: vehicle_metrics(s) for v, s in zip(fleet.vehicles, services, strict=True)}
-    return FleetDemoResult(fleet, services, server, metrics, errors, code)
+    return FleetDemoResult(fleet, services, server, metrics, errors)
 
 
 def pair_minima(server: Any) -> dict[str, float]:
