@@ -4,9 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint browser demo bench soak faults rover real clean
+.PHONY: venv bytecode test lint browser demo bench soak faults rover real clean
 
 venv: $(STAMP)
+
+# the project's bytecode, written once (a shell with PYTHONDONTWRITEBYTECODE set compiles every
+# module again at each start: some 0.13 s of `vfmav demo`); compileall skips what is current
+bytecode: venv
+	@$(BIN)/python -m compileall -q -j0 vfmav sitl
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -29,10 +34,10 @@ browser:
 	  $$SUDO apt-get install -y -qq chromium >/dev/null 2>&1 || \
 	  { $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium; }; }
 
-demo: venv
+demo: bytecode
 	$(BIN)/vfmav demo configs/paper_path_following.yaml --lockstep --out out/
 
-bench: venv
+bench: bytecode
 	$(BIN)/python benchmarks/bench.py
 
 soak: venv

@@ -208,6 +208,13 @@ def baseline(rev: str) -> dict[str, Any] | str:
             subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
             print(f"bench: measuring the baseline {rev} (its own bench, in {tmp})", file=sys.stderr)
             env = {**os.environ, "PYTHONPATH": tmp}
+            # its bytecode written first, as `make bench` writes this tree's: the same start-up
+            subprocess.run(
+                [sys.executable, "-m", "compileall", "-q", "-j0", "vfmav", "sitl"],
+                cwd=tmp,
+                capture_output=True,
+                check=False,
+            )
             done = subprocess.run(
                 [sys.executable, "benchmarks/bench.py"],
                 cwd=tmp,

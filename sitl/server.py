@@ -73,20 +73,44 @@ def forward(msg: mc.Message, source: Peer, endpoints: Sequence[Endpoint]) -> Non
 
 
 class Reply:
-    """An answer awaited with a time-out, once per lockstep frame: a bare future and a timer
-    (kept cheap). ``arrived`` ends the wait; ``wait`` returns on it or on the time-out."""
+    """An answer awaited with a time-out, once per lockstep frame: a bare future and one lazy
+    timer (kept cheap). ``arrived`` ends the wait; ``wait`` returns on it or on the time-out;
+    ``again`` starts the time-out over for a frame answered and stepped without ending the
+    wait (:meth:`SitlServer._step_on_reply`)."""
 
     def __init__(self) -> None:
         self._fut: asyncio.Future[None] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._timeout_s = 0.0
+        self._deadline = 0.0
+
+    @property
+    def waiting(self) -> bool:
+        return self._fut is not None and not self._fut.done()
 
     def arrived(self) -> None:
         if self._fut is not None:
             _resolve(self._fut)
 
+    def again(self) -> None:
+        assert self._loop is not None
+        self._deadline = self._loop.time() + self._timeout_s
+
+    def _check(self, fut: asyncio.Future[None]) -> None:
+        assert self._loop is not None
+        left = self._deadline - self._loop.time()
+        if fut.done():
+            return
+        if left > 0.0:  # answered and stepped since: this frame's time-out is later
+            self._loop.call_later(left, self._check, fut)
+        else:
+            fut.set_result(None)
+
     async def wait(self, loop: asyncio.AbstractEventLoop, timeout_s: float) -> None:
         fut: asyncio.Future[None] = loop.create_future()
-        self._fut = fut
-        timer = loop.call_later(timeout_s, _resolve, fut)
+        self._fut, self._loop, self._timeout_s = fut, loop, timeout_s
+        self._deadline = loop.time() + timeout_s
+        timer = loop.call_later(timeout_s, self._check, fut)
         try:
             await fut
         finally:
@@ -143,6 +167,8 @@ class SitlServer:
         self.ap.on_setpoint = self._replied
         self.ap.hold_start = pacing.lockstep and not self.ap.guided_active
         self.lockstep_misses = 0
+        self._on_reply = False
+        """The loop waits for a reply in lockstep without faults: it is stepped on it."""
         self.stopped = asyncio.Event()
         self.dropped = 0
         self.faults = faults if faults is not None and faults.any else None
@@ -198,6 +224,26 @@ class SitlServer:
         self.dropped += parser.stats.bad_frames - before
         if flush:
             self.flush()
+            if self._on_reply and not self.awaiting_reply and self._reply.waiting:
+                self._step_on_reply()
+
+    def _step_on_reply(self) -> None:
+        """Lockstep over a link without faults, the loop waiting for this answer: the next
+        physics step and its pose frame now, in this callback, instead of a turn of the event
+        loop later in :meth:`run` (the wait goes on, its time-out started over). Anything
+        else (the mode left, the duration reached, a step that sends no pose frame) ends
+        the wait, and :meth:`run` carries on as before."""
+        ap, p = self.ap, self.pacing
+        done = p.duration_s is not None and ap.t_s >= p.duration_s
+        if done or not ap.guided_active or self.stopped.is_set():
+            self._reply.arrived()
+            return
+        ap.advance()
+        self.flush()
+        if self.awaiting_reply:
+            self._reply.again()
+        else:
+            self._reply.arrived()
 
     def _route(self, msg: mc.Message, source: Peer) -> None:
         if getattr(msg, "target_system", 0) != self.ap.cfg.system_id:
@@ -270,7 +316,8 @@ class SitlServer:
 
     def _replied(self) -> None:
         self.awaiting_reply = False
-        self._reply.arrived()
+        if not self._on_reply:  # else :meth:`_receive` steps on it once it has read it all
+            self._reply.arrived()
 
     async def _await_reply(self, loop: asyncio.AbstractEventLoop, timeout_s: float) -> None:
         """Wait for the setpoint answering the last pose frame."""
@@ -310,8 +357,14 @@ class SitlServer:
                 lockstepping = now_lockstep
                 pacer.anchor(loop.time(), ap.t_s)
             if lockstepping and self.awaiting_reply:
-                await self._await_reply(loop, p.lockstep_timeout_s)
+                self._on_reply = self.faults is None
+                try:
+                    await self._await_reply(loop, p.lockstep_timeout_s)
+                finally:
+                    self._on_reply = False
                 pacer.waited()
+                if self.stopped.is_set():
+                    break
             if lockstepping and self.faults is None:  # a faulty link releases frames per step
                 ap.advance()
             else:

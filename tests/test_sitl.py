@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import socket
 import time
 from pathlib import Path
@@ -283,3 +284,38 @@ def test_garbage_unknown_ids_and_other_systems_do_not_crash_it() -> None:
         assert arm(m) == mav.MAV_RESULT_ACCEPTED  # still answering
         assert s.proc.poll() is None
         m.close()
+
+
+def test_lockstep_steps_on_each_answer_and_goes_on_after_a_time_out() -> None:
+    """In lockstep each answered pose frame brings the next one, a frame period later in
+    simulated time and no sooner; an unanswered one is given up after --lockstep-timeout
+    (counted in the stop line), and time goes on one frame per time-out."""
+    with sitl("--lockstep", "--lockstep-timeout", "0.1", "--duration", "60") as s:
+        m = connect(s.tcp())
+        assert set_rate(m, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50) == mav.MAV_RESULT_ACCEPTED
+        assert set_mode(m, GUIDED) == mav.MAV_RESULT_ACCEPTED
+        assert arm(m) == mav.MAV_RESULT_ACCEPTED
+
+        def answered(n: int) -> list[int]:
+            stamps = []
+            for _ in range(n):
+                stamps.append(recv(m, "LOCAL_POSITION_NED").time_boot_ms)
+                time.sleep(0.002)  # a companion's work: the answers span several time-outs
+                send_velocity(m, 2.0, 0.0)
+            return stamps
+
+        first = answered(300)
+        assert set(np.diff(first[10:]).tolist()) == {20}  # one frame per answer, 20 ms on
+        t0 = time.monotonic()
+        unanswered = []
+        while time.monotonic() - t0 < 1.0:
+            unanswered.append(recv(m, "LOCAL_POSITION_NED", 2.0).time_boot_ms)
+        assert 3 <= len(unanswered) <= 15  # about one a time-out (0.1 s), not a free run
+        assert unanswered[-1] > first[-1]
+        again = answered(300)  # answering again: stepped per answer, no time-out between
+        assert set(np.diff(again[10:]).tolist()) == {20}
+        m.close()
+        s.proc.terminate()
+        _, err = s.proc.communicate(timeout=20)
+    timeouts = int(re.search(r"(\d+) lockstep timeouts", err).group(1))  # type: ignore[union-attr]
+    assert abs(timeouts - len(unanswered)) <= 1  # each unanswered frame once, no other

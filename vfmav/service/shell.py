@@ -65,6 +65,8 @@ COMMAND_TIMEOUT_MAX_S = 2.0
 LATENCY_SAMPLES = 20_000
 PARAM_TIMEOUT_S = 0.5
 PARAM_TRIES = 3
+ORIGIN_WAIT_S = 0.2
+"""How long an asked-for GPS_GLOBAL_ORIGIN is waited for, each time it is asked (s)."""
 KEEP_ROWS = 30_000
 """Run-log rows held in memory (10 minutes at 50 Hz): a run of hours keeps flat memory;
 under ``--out`` every row streams to the CSV as it comes."""
@@ -297,6 +299,8 @@ class GuidanceService:
         self.world = scenario.world
         self._wall_clock = time.monotonic
         self._heard = asyncio.Event()
+        self._origin = asyncio.Event()
+        """Set when the autopilot's origin (GPS_GLOBAL_ORIGIN) is known."""
         """Set on each autopilot heartbeat (the procedures wait on it, not on a timer)."""
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf
@@ -385,6 +389,8 @@ class GuidanceService:
         kind = msg.get_type()
         from_autopilot = msg.get_srcSystem() == tel.system
         core = self.core
+        if tel.home is not None and not self._origin.is_set():
+            self._origin.set()
         if kind == "HEARTBEAT" and from_autopilot:
             self._heard.set()
         elif kind == "COMMAND_ACK" and from_autopilot:
@@ -940,11 +946,13 @@ class GuidanceService:
         for _ in range(attempts):
             if self.telemetry.home is not None:
                 break
+            self._origin.clear()
             with contextlib.suppress(CommandError):
                 await self.commands.run(
                     self.target, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
                 )
-            await asyncio.sleep(0.2)
+            with contextlib.suppress(TimeoutError):  # the origin follows the command's answer
+                await asyncio.wait_for(self._origin.wait(), ORIGIN_WAIT_S)
 
     async def _origin_for_traffic(self) -> None:
         """Other vehicles' GLOBAL_POSITION_INT are placed about the autopilot's origin: ask for
