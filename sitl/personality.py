@@ -43,7 +43,7 @@ def _px4(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Target:
     """What a setpoint asks of the model: a speed and either a yaw rate or a bearing (NED,
     rad) that the personality steers to."""

@@ -254,7 +254,7 @@ def reported_state(
     return law.VehicleState(x_m, y_m, heading_rad, speed, course, ground)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Step:
     """One guidance step: the command, and the reference and errors of the measured position
     (the yaw lead steers from a predicted one; see :meth:`Guidance.step`)."""

@@ -23,7 +23,7 @@ once, the paper's case. Positions integrate exactly along the arc each sub-step 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from vfmav.geometry import arc, wrap_pi
 from vfmav.types import Limits
@@ -78,7 +78,7 @@ class Estimate:
         )
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Measured:
     """The state as reported: NED position (m), velocity (m/s), heading estimate (rad)."""
 
@@ -89,7 +89,7 @@ class Measured:
     heading_rad: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class LoopState:
     """The inner loops' memory: clock (s), speed ramp and integrator, yaw-rate pipeline."""
 
@@ -103,7 +103,7 @@ class LoopState:
     yaw_catch_up_rad_s: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class UnicycleState:
     """True state: NED position (m), heading (rad), speed (m/s), yaw rate (rad/s)."""
 
@@ -112,7 +112,7 @@ class UnicycleState:
     heading_rad: float
     speed_m_s: float = 0.0
     yaw_rate_rad_s: float = 0.0
-    loop: LoopState = LoopState()
+    loop: LoopState = field(default_factory=LoopState)
 
     @property
     def velocity_ned(self) -> tuple[float, float]:

@@ -150,7 +150,7 @@ class Trajectory:
         )
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ClosestPoint:
     """A closest-point match: segment index, arc length, point, heading, curvature, distance.
 

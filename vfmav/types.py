@@ -4,6 +4,13 @@ guidance and the service all speak these.
 
 One frame for all of them: local NED (x north, y east, metres), headings clockwise from north
 (rad), yaw rate positive turning right (rad/s), speeds in m/s; SI units throughout.
+
+The per-step values (state, reference point, command, obstacle force) are values: nothing
+changes one once made (``dataclasses.replace`` makes another). They are plain slotted
+dataclasses, not ``frozen=True`` ones, because a frozen dataclass sets each field through
+``object.__setattr__``: about three times the cost of making one (0.75 against 0.23 us for six
+fields, Python 3.11), and a pose makes a dozen such values between the service and the SITL.
+The same holds for the model's states, the closest point, the guidance step and the pose.
 """
 
 from __future__ import annotations
@@ -13,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ObstacleForce:
     """The repulsion of one step: which side, how far the push, the lateral force (NED)."""
 
@@ -25,7 +32,7 @@ class ObstacleForce:
     theta_right_rad: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class VehicleState:
     """Where the vehicle is: NED position (m), heading (rad), forward speed (m/s).
 
@@ -42,7 +49,7 @@ class VehicleState:
     ground_speed_m_s: float | None = None
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ReferencePoint:
     """The reference point P with its heading, speed, yaw rate and speed rate."""
 
@@ -148,7 +155,7 @@ class Limits:
         return v, w, Saturation(low, high, accel and not (low or high), sat_w)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Command:
     """What to send (speed, yaw rate) and how it was made."""
 

@@ -25,7 +25,9 @@ import hashlib
 import hmac
 import logging
 import math
+import operator
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -198,7 +200,19 @@ class _Plain:
     size: int
     extra: bytes  # the CRC extra byte
     orders: tuple[int, ...] | None  # wire position of each constructor argument (None: same)
-    wire_names: tuple[str, ...]
+    values: Callable[[Any], tuple[Any, ...]]  # a message's field values in wire order
+
+
+def _values_of(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
+    """A message's values of ``names``, as a tuple (one attrgetter call)."""
+    get = operator.attrgetter(*names)
+    if len(names) > 1:
+        return get
+
+    def one(msg: Any) -> tuple[Any, ...]:
+        return (get(msg),)
+
+    return one
 
 
 def _plain_messages() -> dict[int, _Plain]:
@@ -215,7 +229,7 @@ def _plain_messages() -> dict[int, _Plain]:
             cls.unpacker.size,
             bytes((cls.crc_extra,)),
             None if orders == tuple(range(len(orders))) else orders,
-            tuple(cls.ordered_fieldnames),
+            _values_of(tuple(cls.ordered_fieldnames)),
         )
     return out
 
@@ -406,7 +420,7 @@ class Codec:
         """As pymavlink's ``pack`` writes an unsigned MAVLink 2 frame (trailing zeros of the
         payload trimmed, one byte kept)."""
         mav = self.mav
-        payload = plain.pack(*[getattr(msg, name) for name in plain.wire_names])
+        payload = plain.pack(*plain.values(msg))
         payload = payload.rstrip(b"\x00") or b"\x00"
         msg_id = msg.get_msgId()
         head = _HEADER_V2.pack(

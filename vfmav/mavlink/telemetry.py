@@ -33,7 +33,7 @@ NON_AUTOPILOT_TYPES = {
 }
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Pose:
     """A fresh vehicle pose in local NED, SI units; ``t_s`` is autopilot time."""
 
