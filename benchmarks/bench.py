@@ -215,8 +215,11 @@ def baseline(rev: str) -> dict[str, Any] | str:
                 capture_output=True,
                 check=False,
             )
+            # a bench of this kind prints its table unless asked for JSON; an older one, JSON
+            bench = Path(tmp) / "benchmarks" / "bench.py"
+            flags = ["--json", "--no-baseline"] if '"--json"' in bench.read_text() else []
             done = subprocess.run(
-                [sys.executable, "benchmarks/bench.py"],
+                [sys.executable, "benchmarks/bench.py", *flags],
                 cwd=tmp,
                 env=env,
                 capture_output=True,
@@ -227,6 +230,8 @@ def baseline(rev: str) -> dict[str, Any] | str:
                 return f"its bench failed: {done.stderr.strip().splitlines()[-1:]}"
             figures: dict[str, Any] = json.loads(done.stdout)
             return figures
+    except json.JSONDecodeError:
+        return "its bench printed no JSON"
     except (subprocess.CalledProcessError, FileNotFoundError) as exc:
         return f"no baseline ({exc})"
 
