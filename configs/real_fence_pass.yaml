@@ -32,9 +32,10 @@ avoidance:
   enabled: true
   d_saf_m: 3
   scanner: {fov_rad: pi, beams: 181, range_m: 20}
-  # the SITL's sensor casts one ray per sector: a far reading says only that its centre line
-  # is free, not its whole sector
-  sector_free: ray
+  # the SITL's sensor searches one ray per sector by bisection, which may read past what the
+  # ray crosses: a far reading frees nothing, and each reading's arc is kept for 10 s
+  sector_free: none
+  sector_memory_s: 10
 obstacles:
   - circle: {centre_m: [60, 4.5], radius_m: 3.5}
   - inclusion:

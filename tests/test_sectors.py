@@ -9,8 +9,10 @@ import math
 from pathlib import Path
 
 import pytest
-from sitl_harness import cli, layout
+from sitl_harness import ROOT, cli, layout
 
+from sitl.sensors import fence_search
+from vfmav import guidance, mission
 from vfmav.obstacle import AvoidanceParams, repulsion
 from vfmav.sectors import Sector, SectorMap
 
@@ -68,6 +70,38 @@ def test_a_single_beam_sensor_frees_only_the_centre_lines() -> None:
     after = world_bearings(m)
     assert after and not any(abs(x) < 1.0 for x in after)
     assert len(after) < len(b)
+
+
+def test_the_sitl_proximity_search_reads_past_a_circle_its_ray_crosses() -> None:
+    # GIVEN the real_fence_wall layout (a 5 m circle 1.5 m right of the path at 70 m, the
+    # fence's wall at 80 m) and ArduPilot's SITL proximity search along the path
+    world = guidance.build(mission.load(ROOT / "configs" / "real_fence_wall.yaml")).world
+    near_face = 70.0 - math.sqrt(5.0**2 - 1.5**2)
+    # WHEN it looks north from 50 m: the ray crosses the circle 15.2 m ahead
+    # THEN it reads the wall 30 m away: a reading frees nothing along its ray (free: none)
+    assert fence_search(world, 50.0, 0.0, 0.0) == pytest.approx(30.0, abs=0.1)
+    assert near_face - 50.0 == pytest.approx(15.2, abs=0.1)
+    # AND from 60 m it finds the circle itself
+    assert fence_search(world, 60.0, 0.0, 0.0) == pytest.approx(near_face - 60.0, abs=0.1)
+
+
+def test_a_search_sensor_reading_is_never_freed_by_later_readings() -> None:
+    # GIVEN a reading of 17 m straight ahead from a search along one ray (free: none)
+    m = SectorMap(3.0, 20.0, free="none")
+    m.update(0.0, 0.0, 0.0, 0.0, sectors(17.0))
+    before = m.points(0.0, 0.0, 0.0)
+    b = world_bearings(m)
+    assert min(b) == pytest.approx(-22.5, abs=2.0) and max(b) == pytest.approx(22.5, abs=2.0)
+    # WHEN the same ray then reads past it (30 m), the sectors beside see nothing, and the
+    # vehicle has turned 20 degrees (under free: sector most of the arc would go, see above)
+    m.update(0.4, 0.0, 0.0, 0.0, [Sector(0.0, HALF, 30.0, 200.0), *sectors(math.inf)[1:]])
+    m.update(0.6, 0.0, 0.0, math.radians(20.0), sectors(17.0))
+    # THEN the first arc is all still there (the search may have read past it)
+    after = m.points(0.0, 0.0, 0.0)
+    assert set(before) <= set(after)
+    # AND it goes only with its age
+    m.update(3.7, 0.0, 0.0, 0.0, [])
+    assert m.points(0.0, 0.0, 0.0) == []
 
 
 def test_the_obstacle_itself_is_never_freed_while_driving_past_it() -> None:

@@ -370,11 +370,12 @@ class AvoidanceSpec:
     each reading's arc, minus what the other recent readings saw free. 0 = each reading
     spread over its sector as it comes."""
     vehicles: VehiclesSpec = VehiclesSpec()
-    sector_free: Literal["sector", "ray"] = "sector"
+    sector_free: Literal["sector", "ray", "none"] = "sector"
     """What a sector reading says is free nearer than its range: its whole sector (the
-    MAVLink meaning; a scanning sensor behind ArduPilot's proximity library) or only its
-    centre ``ray`` (one beam per sector: rangefinders mapped to sectors, ArduPilot's SITL
-    proximity sensor). See :mod:`vfmav.sectors`."""
+    MAVLink meaning; a scanning sensor behind ArduPilot's proximity library), only its
+    centre ``ray`` (one beam per sector: rangefinders mapped to sectors), or ``none`` (a
+    search along the centre line that can read past what it crosses: ArduPilot's SITL
+    proximity sensor; its arcs go only with ``sector_memory_s``). See :mod:`vfmav.sectors`."""
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,12 @@ points it gives the repulsion are the cells that no reading contradicts. It assu
 world stands still over ``memory_s``, and that a reading is the nearest thing in its whole
 sector (``free: sector``, the MAVLink definition, and what a scanning sensor behind
 ArduPilot's proximity library reports) or, with ``free: ray``, only along its centre line.
+With ``free: none`` a reading says nothing free: a search along one ray that may read past
+what the ray crosses. ArduPilot's SITL proximity sensor is one: its bisection over 0-200 m
+finds a boundary only where a midpoint falls beyond it, so a ray that crosses a 5 m exclusion
+circle 15.2 m ahead can read the fence 30.0 m away (tests/test_sectors.py); its arcs then go
+only when ``memory_s`` has passed (and the obstacle, seen on a few rays only, is taken to be
+anywhere on each reading's arc: so wide that the vehicle keeps clear of it).
 Bearings are positive to the right, as everywhere in :mod:`vfmav`. Pure.
 """
 
@@ -38,11 +44,12 @@ SECTOR_POINTS = 5
 obstacle may be anywhere in it."""
 RAY_HALF_RAD = math.radians(2.0)
 """With ``free: ray``, a reading sees as free only this close to its sector's centre line."""
-FreeSpace = Literal["sector", "ray"]
+FreeSpace = Literal["sector", "ray", "none"]
 """What a reading says is free nearer than its range: its whole ``sector`` (the MAVLink
 meaning: the nearest thing in the field of view, as a scanning sensor behind ArduPilot's
-proximity library reports), or only along the sector's centre ``ray`` (a single beam per
-sector: rangefinders mapped to sectors, ArduPilot's SITL proximity sensor)."""
+proximity library reports), only along the sector's centre ``ray`` (a single beam per
+sector: rangefinders mapped to sectors), or ``none`` (a search along the centre line that can
+read past what it crosses, as ArduPilot's SITL proximity sensor does)."""
 READING_PERIOD_S = 0.2
 """Readings kept as free space at most this often per sector (they change slowly)."""
 
@@ -110,14 +117,19 @@ class SectorMap:
             centre = heading_rad + s.bearing_rad
             seen_free = s.half_fov_rad if self.free == "sector" else RAY_HALF_RAD + EDGE_RAD
             new.append((t_s, x_m, y_m, centre, seen_free, s.free_m))
-            if math.isfinite(s.range_m) and s.range_m <= self.range_m:
-                n = max(2, math.ceil(2.0 * s.half_fov_rad * s.range_m / CELL_M) + 1)
-                step = 2.0 * s.half_fov_rad / (n - 1)
-                for i in range(n):
-                    a = centre - s.half_fov_rad + i * step
-                    cx = x_m + s.range_m * math.cos(a)
-                    cy = y_m + s.range_m * math.sin(a)
-                    arcs[(round(cx / CELL_M), round(cy / CELL_M))] = t_s
+            if not (math.isfinite(s.range_m) and s.range_m <= self.range_m):
+                continue
+            n = max(2, math.ceil(2.0 * s.half_fov_rad * s.range_m / CELL_M) + 1)
+            step = 2.0 * s.half_fov_rad / (n - 1)
+            for i in range(n):
+                a = centre - s.half_fov_rad + i * step
+                cx = x_m + s.range_m * math.cos(a)
+                cy = y_m + s.range_m * math.sin(a)
+                arcs[(round(cx / CELL_M), round(cy / CELL_M))] = t_s
+        if self.free == "none":  # nothing is seen free: the cells go with their age alone
+            for k in arcs:
+                self.cells[k] = t_s
+            return
         # the cells known so far that these readings see as free go; new arc cells that a
         # recent reading saw as free are not there
         if self.cells and new:
