@@ -290,7 +290,7 @@ def test_lockstep_steps_on_each_answer_and_goes_on_after_a_time_out() -> None:
     """In lockstep each answered pose frame brings the next one, a frame period later in
     simulated time and no sooner; an unanswered one is given up after --lockstep-timeout
     (counted in the stop line), and time goes on one frame per time-out."""
-    with sitl("--lockstep", "--lockstep-timeout", "0.1", "--duration", "60") as s:
+    with sitl("--lockstep", "--lockstep-timeout", "0.2", "--duration", "60") as s:
         m = connect(s.tcp())
         assert set_rate(m, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50) == mav.MAV_RESULT_ACCEPTED
         assert set_mode(m, GUIDED) == mav.MAV_RESULT_ACCEPTED
@@ -308,9 +308,9 @@ def test_lockstep_steps_on_each_answer_and_goes_on_after_a_time_out() -> None:
         assert set(np.diff(first[10:]).tolist()) == {20}  # one frame per answer, 20 ms on
         t0 = time.monotonic()
         unanswered = []
-        while time.monotonic() - t0 < 1.0:
+        while time.monotonic() - t0 < 2.0:
             unanswered.append(recv(m, "LOCAL_POSITION_NED", 2.0).time_boot_ms)
-        assert 3 <= len(unanswered) <= 15  # about one a time-out (0.1 s), not a free run
+        assert 3 <= len(unanswered) <= 15  # about one a time-out (0.2 s), not a free run
         assert unanswered[-1] > first[-1]
         again = answered(300)  # answering again: stepped per answer, no time-out between
         assert set(np.diff(again[10:]).tolist()) == {20}
