@@ -83,6 +83,7 @@ class Reply:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timeout_s = 0.0
         self._deadline = 0.0
+        self._timer: asyncio.TimerHandle | None = None
 
     @property
     def waiting(self) -> bool:
@@ -98,11 +99,11 @@ class Reply:
 
     def _check(self, fut: asyncio.Future[None]) -> None:
         assert self._loop is not None
-        left = self._deadline - self._loop.time()
         if fut.done():
             return
+        left = self._deadline - self._loop.time()
         if left > 0.0:  # answered and stepped since: this frame's time-out is later
-            self._loop.call_later(left, self._check, fut)
+            self._timer = self._loop.call_later(left, self._check, fut)
         else:
             fut.set_result(None)
 
@@ -110,11 +111,11 @@ class Reply:
         fut: asyncio.Future[None] = loop.create_future()
         self._fut, self._loop, self._timeout_s = fut, loop, timeout_s
         self._deadline = loop.time() + timeout_s
-        timer = loop.call_later(timeout_s, self._check, fut)
+        self._timer = loop.call_later(timeout_s, self._check, fut)
         try:
             await fut
         finally:
-            timer.cancel()
+            self._timer.cancel()
             self._fut = None
 
 

@@ -8,6 +8,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from sitl_harness import ROOT, cli, layout
 
@@ -76,13 +77,16 @@ def test_the_sitl_proximity_search_reads_past_a_circle_its_ray_crosses() -> None
     # GIVEN the real_fence_wall layout (a 5 m circle 1.5 m right of the path at 70 m, the
     # fence's wall at 80 m) and ArduPilot's SITL proximity search along the path
     world = guidance.build(mission.load(ROOT / "configs" / "real_fence_wall.yaml")).world
-    near_face = 70.0 - math.sqrt(5.0**2 - 1.5**2)
-    # WHEN it looks north from 50 m: the ray crosses the circle 15.2 m ahead
+
+    def first_hit(x: float) -> float:
+        return float(world.ray_cast(x, 0.0, np.array([0.0]), 200.0)[0])
+
+    # WHEN it looks north from 50 m, where the ray's first hit is the circle 15.2 m ahead
+    assert first_hit(50.0) == pytest.approx(15.2, abs=0.1)
     # THEN it reads the wall 30 m away: a reading frees nothing along its ray (free: none)
     assert fence_search(world, 50.0, 0.0, 0.0) == pytest.approx(30.0, abs=0.1)
-    assert near_face - 50.0 == pytest.approx(15.2, abs=0.1)
     # AND from 60 m it finds the circle itself
-    assert fence_search(world, 60.0, 0.0, 0.0) == pytest.approx(near_face - 60.0, abs=0.1)
+    assert fence_search(world, 60.0, 0.0, 0.0) == pytest.approx(first_hit(60.0), abs=0.1)
 
 
 def test_a_search_sensor_reading_is_never_freed_by_later_readings() -> None:

@@ -115,8 +115,9 @@ class SectorMap:
         arcs: dict[tuple[int, int], float] = {}
         for s in sectors:
             centre = heading_rad + s.bearing_rad
-            seen_free = s.half_fov_rad if self.free == "sector" else RAY_HALF_RAD + EDGE_RAD
-            new.append((t_s, x_m, y_m, centre, seen_free, s.free_m))
+            if self.free != "none":  # under none a reading sees nothing free
+                seen_free = s.half_fov_rad if self.free == "sector" else RAY_HALF_RAD + EDGE_RAD
+                new.append((t_s, x_m, y_m, centre, seen_free, s.free_m))
             if not (math.isfinite(s.range_m) and s.range_m <= self.range_m):
                 continue
             n = max(2, math.ceil(2.0 * s.half_fov_rad * s.range_m / CELL_M) + 1)
