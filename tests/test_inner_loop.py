@@ -141,6 +141,16 @@ def test_heading_bias_shows_in_the_reported_heading_not_in_the_velocity() -> Non
     assert math.atan2(m.vy_m_s, m.vx_m_s) == pytest.approx(0.3)
 
 
+def test_velocity_bias_turns_the_reported_velocity_not_the_track_or_the_heading() -> None:
+    s = UnicycleState(0.0, 0.0, 0.3, 4.0)
+    m = measure(s, Estimate(velocity_bias_rad=math.radians(0.3)))
+    assert math.atan2(m.vy_m_s, m.vx_m_s) == pytest.approx(0.3 + math.radians(0.3))
+    assert math.hypot(m.vx_m_s, m.vy_m_s) == pytest.approx(4.0)
+    assert m.heading_rad == pytest.approx(0.3)
+    moved = Unicycle().step(s, 4.0, 0.0, 1.0)  # and the positions keep the true track
+    assert math.atan2(moved.y_m, moved.x_m) == pytest.approx(0.3)
+
+
 STRAIGHT = (
     "reference.segments=[{duration_s: 60, speed_m_s: 5, yaw_rate_rad_s: 0}]",
     "vehicle.start.speed_m_s=5",
@@ -162,6 +172,21 @@ def test_course_over_ground_removes_the_heading_bias() -> None:
     over = (*STRAIGHT, "guidance.k=0.1", "guidance.c=2*sqrt(0.1)")
     r = run("rover_path_following", *over, "vehicle.preset=ideal")
     assert abs(float(r.log.column("cross_track_m")[-1])) < 0.01
+
+
+def test_a_velocity_bias_holds_the_course_law_off_by_c_v_beta_over_k() -> None:
+    # the course over ground is the biased velocity's direction: the drag sees the bias as the
+    # paper form sees a heading bias, so the same 0.55 m a degree at k = 0.1 (issue 11's
+    # steady offsets on real ArduPilot, 0.28-0.40 degrees by vfmav identify)
+    over = (
+        *STRAIGHT[:2],
+        "vehicle.estimate.velocity_bias_rad=1*pi/180",
+        *STRAIGHT[3:],
+        "guidance.k=0.1",
+        "guidance.c=2*sqrt(0.1)",
+    )
+    r = run("rover_path_following", *over, "vehicle.preset=ideal")
+    assert abs(float(r.log.column("cross_track_m")[-1])) == pytest.approx(0.55, rel=0.05)
 
 
 def test_below_the_course_speed_the_reported_heading_is_used() -> None:

@@ -27,6 +27,7 @@ from sitl_harness import (
 )
 
 from vfmav import guidance, mission
+from vfmav import identify as identify_mod
 
 pytestmark = pytest.mark.e2e
 
@@ -117,11 +118,19 @@ def identified(tmp_path: Path, world_yaml: str) -> tuple[dict[str, Any], str]:
 
 
 def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Path) -> None:
-    got, _ = identified(tmp_path, "vehicle: {preset: ardupilot-rover}\nsitl: {seed: 5}\n")
-    want = preset_values()
+    # GIVEN the preset with the velocity bias identify measured on the real car (0.28 deg)
+    got, _ = identified(
+        tmp_path,
+        "vehicle: {preset: ardupilot-rover, estimate: {velocity_bias_rad: 0.005}}\n"
+        "sitl: {seed: 5}\n",
+    )
+    want = {**preset_values(), "velocity_bias_rad": 0.005}
     assert set(want) <= set(got)
     for name, value in want.items():
-        assert got[name] == pytest.approx(value, rel=0.2), name
+        if name == "velocity_bias_rad":  # 0.02 m of position noise on chords of 10-30 m
+            assert got[name] == pytest.approx(value, abs=0.0015), name
+        else:
+            assert got[name] == pytest.approx(value, rel=0.2), name
     # THEN its steering too: a car (no turn at standstill), its least radius, its lateral
     # limit, the autopilot's speed cap
     assert got["steering"] == "ackermann"
@@ -129,6 +138,37 @@ def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Pa
     assert got["lateral_accel_max_m_s2"] == pytest.approx(5.51, rel=0.1)
     assert got["speed_max_m_s"] == pytest.approx(5.0, rel=0.05)
     assert got["telemetry_rate_hz"] == 50.0
+
+
+def straight_runs(directions_deg: list[float], bias_deg: list[float]) -> tuple[Any, Any]:
+    """Straight runs of 20 samples at 3 m/s, each along its own direction, whose reported
+    velocity points ``bias_deg`` off its track."""
+    a: dict[str, list[float]] = {"x": [], "y": [], "vx": [], "vy": []}
+    runs, x, y = [], 0.0, 0.0
+    for d, b in zip(directions_deg, bias_deg, strict=True):
+        track, vel = np.radians(d), np.radians(d + b)
+        start = len(a["x"])
+        for _ in range(20):
+            a["x"].append(x)
+            a["y"].append(y)
+            a["vx"].append(3.0 * np.cos(vel))
+            a["vy"].append(3.0 * np.sin(vel))
+            x, y = x + 0.1 * np.cos(track), y + 0.1 * np.sin(track)
+        runs.append(np.arange(start, len(a["x"])))
+    return {k: np.asarray(v) for k, v in a.items()}, runs
+
+
+def test_identify_takes_a_velocity_bias_the_runs_agree_on_and_not_a_wander(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # GIVEN straight runs in four directions whose velocity is 0.3-0.5 deg off the track
+    a, runs = straight_runs([0, 90, 200, 300], [0.3, 0.5, 0.4, 0.4])
+    assert np.degrees(identify_mod.velocity_bias(a, runs)) == pytest.approx(0.4, abs=0.01)
+    # GIVEN runs that disagree by degrees (PX4's velocity direction wanders): no bias, said
+    a, runs = straight_runs([0, 90, 200, 300], [5.0, -4.0, 3.0, -2.5])
+    with caplog.at_level("INFO", logger="vfmav.identify"):
+        assert identify_mod.velocity_bias(a, runs) == 0.0
+    assert "a wander, not a bias" in caplog.text
 
 
 def test_identify_tells_a_skid_steer_from_a_car_and_measures_its_pivot(tmp_path: Path) -> None:

@@ -84,6 +84,17 @@ def test_batch_agrees_with_sim_on_the_papers_ideal_vehicle() -> None:
     assert_agrees(sc, sets, pred)
 
 
+def test_batch_agrees_with_sim_with_the_velocity_bias_identify_measures() -> None:
+    sc = scenario("rover_path_following", "vehicle.estimate.velocity_bias_rad=0.005")
+    assert sc.estimate.velocity_bias_rad == 0.005
+    [pred] = tune.simulate(sc, LEADS, keep=True)
+    assert_agrees(sc, LEADS, pred)
+    # and the bias is in both: without it the batch flies another run
+    [unbiased] = tune.simulate(scenario("rover_path_following"), LEADS, keep=True)
+    assert pred.x is not None and unbiased.x is not None
+    assert np.max(np.abs(pred.y - unbiased.y)) > 1e-2
+
+
 def test_batch_agrees_with_sim_on_a_skid_steered_waypoint_mission() -> None:
     sc = scenario("rover_waypoints", "vehicle.preset=ardupilot-rover-skid")
     assert sc.vehicle.limits.steering == "skid" and sc.vehicle.limits.speed_bound

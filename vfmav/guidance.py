@@ -172,7 +172,11 @@ def build_vehicle(m: Mission) -> Unicycle:
 def build_estimate(m: Mission) -> Estimate:
     e = m.vehicle.estimate
     return Estimate(
-        e.heading_bias_rad, e.heading_noise_rad, e.position_noise_m, e.velocity_noise_m_s
+        e.heading_bias_rad,
+        e.heading_noise_rad,
+        e.position_noise_m,
+        e.velocity_noise_m_s,
+        e.velocity_bias_rad,
     )
 
 

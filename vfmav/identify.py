@@ -23,8 +23,11 @@ squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent
 * yaw-rate loop: dead time, slew, lag, steady gain, initial gain and its recovery time,
   against ATTITUDE.yawspeed;
 * steering and speed bounds: see :func:`fit_turning`;
-* estimate: heading bias = mean of (heading - course over ground) while driving straight;
-  noise from second differences of heading, position and velocity on the straight legs.
+* estimate: velocity bias = on each straight run, the mean direction of the reported velocity
+  less the direction of the chord the reported positions draw (weighted by the run's length);
+  heading bias = mean of (heading - course over ground) while driving straight, plus the
+  velocity bias (so that both are against the track, as the model takes them); noise
+  from second differences of heading, position and velocity on the straight legs.
 
 A dead time includes everything between the setpoint leaving and the vehicle answering (link,
 autopilot loop, actuator), which is what guidance has to lead. Anything that goes wrong (the
@@ -183,6 +186,7 @@ class Identified:
     heading_noise_rad: float
     position_noise_m: float
     velocity_noise_m_s: float
+    velocity_bias_rad: float
     speed_rms_m_s: float
     yaw_rate_rms_rad_s: float
     steering: str = "unicycle"
@@ -237,6 +241,8 @@ class Identified:
                 f"    heading_noise_rad: {self.heading_noise_rad:.3g}",
                 f"    position_noise_m: {self.position_noise_m:.3g}",
                 f"    velocity_noise_m_s: {self.velocity_noise_m_s:.3g}",
+                f"    velocity_bias_rad: {self.velocity_bias_rad:.3g}"
+                f"  # {math.degrees(self.velocity_bias_rad):.2f} deg",
                 "# the leads these suggest (README: tuning):",
                 f"# guidance: {{speed_lead_s: {self.speed_tau_s:.3g}, yaw_lead_s: {lead:.3g}}}",
                 "",
@@ -269,7 +275,13 @@ VEHICLE_BLOCKS = {
         "yaw_initial_gain",
         "yaw_recover_s",
     ),
-    "estimate": ("heading_bias_rad", "heading_noise_rad", "position_noise_m", "velocity_noise_m_s"),
+    "estimate": (
+        "heading_bias_rad",
+        "heading_noise_rad",
+        "position_noise_m",
+        "velocity_noise_m_s",
+        "velocity_bias_rad",
+    ),
 }
 """Where each identified figure goes in a mission's ``vehicle`` block."""
 
@@ -478,9 +490,9 @@ def _white_noise_std(d2: FloatArray) -> float:
 
 def estimate_errors(
     a: dict[str, FloatArray], min_speed_m_s: float = 1.0
-) -> tuple[float, float, float, float]:
-    """(heading bias, heading noise, position noise, velocity noise) from the straight legs,
-    away from setpoint changes."""
+) -> tuple[float, float, float, float, float]:
+    """(heading bias, heading noise, position noise, velocity noise, velocity bias) from the
+    straight legs, away from setpoint changes."""
     t = a["t"]
     changed = (np.abs(np.diff(a["cmd_speed"], prepend=a["cmd_speed"][0])) > 1e-9) | (
         np.abs(np.diff(a["cmd_yaw_rate"], prepend=a["cmd_yaw_rate"][0])) > 1e-9
@@ -503,13 +515,55 @@ def estimate_errors(
         ]
         return _white_noise_std(np.concatenate(parts))
 
+    vel_bias = velocity_bias(a, runs)
     return (
-        bias,
+        bias + vel_bias,  # against the track, as the model's heading bias is
         noise("heading"),
         0.5 * (noise("x") + noise("y")),
         0.5 * (noise("vx") + noise("vy")),
+        vel_bias,
     )
 
+
+def velocity_bias(a: dict[str, FloatArray], runs: Sequence[npt.NDArray[np.intp]]) -> float:
+    """The reported velocity's direction less the track's (rad, + = clockwise): on each
+    straight run, the mean direction of the velocity against the chord from the run's first
+    position to its last, weighted by the chord's length (a long chord's direction is the
+    least disturbed by position noise). A mean within :data:`BIAS_SIGNIFICANCE` standard
+    errors of zero (the runs disagree: PX4's velocity direction wanders by degrees) is no
+    bias, and 0 is returned, said in the log."""
+    values: list[float] = []
+    weights: list[float] = []
+    for r in runs:
+        dx, dy = a["x"][r[-1]] - a["x"][r[0]], a["y"][r[-1]] - a["y"][r[0]]
+        chord = math.hypot(dx, dy)
+        if chord <= 0.0:
+            continue
+        mean_v = complex(np.mean(np.exp(1j * np.arctan2(a["vy"][r], a["vx"][r]))))
+        values.append(math.remainder(np.angle(mean_v) - math.atan2(dy, dx), 2.0 * math.pi))
+        weights.append(chord)
+    if not weights:
+        return 0.0
+    x, w = np.asarray(values), np.asarray(weights)
+    den = float(np.sum(w))
+    mean = float(np.sum(w * x)) / den
+    spread = math.sqrt(float(np.sum(w * (x - mean) ** 2)) / den)
+    n_eff = den**2 / float(np.sum(w * w))
+    if abs(mean) < BIAS_SIGNIFICANCE * spread / math.sqrt(n_eff):
+        log.info(
+            "the velocity's direction against the track: %.2f +- %.2f deg over %d straight runs "
+            "(a wander, not a bias): velocity_bias_rad 0",
+            math.degrees(mean),
+            math.degrees(spread),
+            len(values),
+        )
+        return 0.0
+    return mean
+
+
+BIAS_SIGNIFICANCE = 2.0
+"""A velocity bias is taken when its mean over the straight runs is this many standard errors
+(of the runs' spread) from zero."""
 
 BOUND_SHARE = 0.9
 """A turn that comes back below this share of the yaw rate asked met a bound."""
@@ -607,7 +661,7 @@ def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identifie
         raise ValueError("the run ended before the plan did: nothing to fit")
     (accel, tau_v, integ), rms_v = fit_speed(a, plan)
     (dead, slew, tau_w, gain, g0, recover), rms_w = fit_yaw(a, plan)
-    bias, hdg_noise, pos_noise, vel_noise = estimate_errors(a)
+    bias, hdg_noise, pos_noise, vel_noise, vel_bias = estimate_errors(a)
     turning = fit_turning(a, plan)
     # the model limits the yaw rate asked, before the loop's gain: the bound seen, over it
     yaw_max = turning.yaw_rate_max_rad_s / _output_gain(
@@ -627,6 +681,7 @@ def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identifie
         hdg_noise,
         pos_noise,
         vel_noise,
+        vel_bias,
         rms_v,
         rms_w,
         turning.steering,

@@ -156,13 +156,16 @@ class InnerLoopSpec:
 
 @dataclass(frozen=True)
 class EstimateSpec:
-    """What the autopilot reports: heading bias (rad, + = clockwise of the truth) and the
-    standard deviations of white noise on heading, each position and each velocity axis."""
+    """What the autopilot reports: heading bias (rad, + = clockwise of the truth), the
+    standard deviations of white noise on heading, each position and each velocity axis, and
+    the bias of the velocity's direction against the track its positions draw (rad, + =
+    clockwise)."""
 
     heading_bias_rad: float = num(0.0, -math.pi, math.pi)
     heading_noise_rad: float = num(0.0, 0.0, 1.0)
     position_noise_m: float = num(0.0, 0.0, 100.0)
     velocity_noise_m_s: float = num(0.0, 0.0, 100.0)
+    velocity_bias_rad: float = num(0.0, -math.pi, math.pi)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

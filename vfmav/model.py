@@ -63,13 +63,19 @@ IDEAL_LOOP = InnerLoop()
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """What the autopilot's estimator adds to the truth it reports: a constant heading bias
-    (rad, + = reported clockwise of the true heading) and white noise (standard deviations)
-    on heading (rad), each position axis (m) and each velocity axis (m/s)."""
+    (rad, + = reported clockwise of the true heading), white noise (standard deviations) on
+    heading (rad), each position axis (m) and each velocity axis (m/s), and a bias of the
+    reported velocity's direction against the track the reported positions draw
+    (``velocity_bias_rad``, + = clockwise): an estimator that blends inertial prediction
+    with its biased heading moves its positions one way and says its velocity points
+    another (ArduPilot's EKF, measured by ``vfmav identify``: 0.27 degrees on the car, 0.40
+    on the skid-steer)."""
 
     heading_bias_rad: float = 0.0
     heading_noise_rad: float = 0.0
     position_noise_m: float = 0.0
     velocity_noise_m_s: float = 0.0
+    velocity_bias_rad: float = 0.0
 
     @property
     def noisy(self) -> bool:
@@ -214,7 +220,11 @@ def yaw_response(
 def measure(state: UnicycleState, est: Estimate, e: tuple[float, ...] = ()) -> Measured:
     """What the estimator reports for ``state``; ``e`` holds five standard-normal draws
     (x, y, vx, vy, heading) when the estimate is noisy."""
-    vx, vy = state.velocity_ned
+    if est.velocity_bias_rad:
+        course = state.heading_rad + est.velocity_bias_rad
+        vx, vy = state.speed_m_s * math.cos(course), state.speed_m_s * math.sin(course)
+    else:
+        vx, vy = state.velocity_ned
     x, y, h = state.x_m, state.y_m, state.heading_rad + est.heading_bias_rad
     if e:
         x += est.position_noise_m * e[0]

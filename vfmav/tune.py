@@ -935,8 +935,9 @@ class _Batch:
         """:func:`vfmav.model.measure` (one draw a step, the same for every set) and
         :func:`vfmav.guidance.reported_state`: (x, y, heading, forward speed, vx, vy)."""
         est, x, y, psi, v = self.est, self.x, self.y, self.psi, self.v
-        vx = v * np.cos(psi)
-        vy = v * np.sin(psi)
+        course = psi + est.velocity_bias_rad if est.velocity_bias_rad else psi
+        vx = v * np.cos(course)
+        vy = v * np.sin(course)
         hm = psi + est.heading_bias_rad
         if self.draws is not None:
             e = self.draws[n]
