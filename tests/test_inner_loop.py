@@ -14,7 +14,7 @@ import pytest
 from conftest import run
 
 from vfmav import guidance, mission
-from vfmav.model import Estimate, Unicycle, UnicycleState, measure
+from vfmav.model import Estimate, Unicycle, UnicycleState, Wander, measure
 
 DT = 0.005
 Trace = npt.NDArray[np.float64]
@@ -149,6 +149,39 @@ def test_velocity_bias_turns_the_reported_velocity_not_the_track_or_the_heading(
     assert m.heading_rad == pytest.approx(0.3)
     moved = Unicycle().step(s, 4.0, 0.0, 1.0)  # and the positions keep the true track
     assert math.atan2(moved.y_m, moved.x_m) == pytest.approx(0.3)
+
+
+WANDER = Estimate(
+    heading_wander_rad=0.05, heading_wander_s=10.0, velocity_wander_rad=0.1, velocity_wander_s=3.0
+)
+
+
+def test_wander_has_its_standard_deviations_and_correlation_times() -> None:
+    w = Wander(WANDER, seed=4)
+    dt = 0.04
+    xs = np.array([w.at(t) for t in np.arange(0.0, 20000.0, dt)])
+    assert xs.std(axis=0) == pytest.approx([0.05, 0.1], rel=0.1)
+    for col, tau in ((0, 10.0), (1, 3.0)):
+        d, k = xs[:, col] - xs[:, col].mean(), round(tau / dt)
+        assert np.mean(d[:-k] * d[k:]) / d.var() == pytest.approx(math.exp(-1.0), abs=0.07)
+
+
+def test_wander_reads_the_same_instant_the_same_however_often_sampled() -> None:
+    fast, slow = Wander(WANDER, seed=7), Wander(WANDER, seed=7)
+    every_fast = {round(t, 6): fast.at(t) for t in np.arange(0.0, 60.0, 0.02)}
+    for t in np.arange(0.0, 60.0, 0.1):
+        assert slow.at(t) == pytest.approx(every_fast[round(t, 6)], abs=1e-12)
+    assert Wander(WANDER, seed=8).at(30.0) != slow.at(59.9)
+    with pytest.raises(ValueError, match="behind its grid"):
+        slow.at(10.0)
+
+
+def test_wander_turns_the_reported_heading_and_velocity_by_its_errors() -> None:
+    s = UnicycleState(0.0, 0.0, 0.3, 4.0)
+    m = measure(s, Estimate(velocity_bias_rad=0.01), (), (0.02, -0.05))
+    assert m.heading_rad == pytest.approx(0.32)
+    assert math.atan2(m.vy_m_s, m.vx_m_s) == pytest.approx(0.3 + 0.01 - 0.05)
+    assert (m.x_m, m.y_m) == (0.0, 0.0)
 
 
 STRAIGHT = (

@@ -129,7 +129,9 @@ def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Pa
     for name, value in want.items():
         if name == "velocity_bias_rad":  # 0.02 m of position noise on chords of 10-30 m
             assert got[name] == pytest.approx(value, abs=0.0015), name
-        else:
+        elif name.endswith("_wander_rad"):  # none in the preset: what is left is under 0.3 deg
+            assert value == 0.0 and got[name] < np.radians(0.3), name
+        elif not name.endswith("_wander_s"):  # (the time of a wander of 0 is no figure)
             assert got[name] == pytest.approx(value, rel=0.2), name
     # THEN its steering too: a car (no turn at standstill), its least radius, its lateral
     # limit, the autopilot's speed cap
@@ -169,6 +171,30 @@ def test_identify_takes_a_velocity_bias_the_runs_agree_on_and_not_a_wander(
     with caplog.at_level("INFO", logger="vfmav.identify"):
         assert identify_mod.velocity_bias(a, runs) == 0.0
     assert "a wander, not a bias" in caplog.text
+
+
+def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
+    tmp_path: Path,
+) -> None:
+    # GIVEN PX4's SIH rover as identify measured it: degrees of slow error against the track
+    wander = {
+        "heading_wander_rad": 0.067,
+        "heading_wander_s": 3.0,
+        "velocity_wander_rad": 0.1,
+        "velocity_wander_s": 3.0,
+    }
+    est = ", ".join(f"{k}: {v}" for k, v in wander.items())
+    got, stderr = identified(
+        tmp_path,
+        f"vehicle: {{preset: px4-rover-ackermann, estimate: {{{est}}}}}\nsitl: {{seed: 3}}\n",
+    )
+    # THEN the velocity's within 30% and the heading's within 50% (some 25 s of straight runs
+    # hold a few correlation times, and the heading bias takes the wander's mean over them:
+    # seeds 3-5 gave -42% to +3% and -21% to +18%), and no velocity bias taken from it. (The
+    # times are rough from runs this short: 0.8-1.6 s and 0.5-12.6 s over those seeds.)
+    assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.5)
+    assert got["velocity_wander_rad"] == pytest.approx(wander["velocity_wander_rad"], rel=0.3)
+    assert got["velocity_bias_rad"] == 0.0 and "a wander, not a bias" in stderr
 
 
 def test_identify_tells_a_skid_steer_from_a_car_and_measures_its_pivot(tmp_path: Path) -> None:

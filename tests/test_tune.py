@@ -95,6 +95,24 @@ def test_batch_agrees_with_sim_with_the_velocity_bias_identify_measures() -> Non
     assert np.max(np.abs(pred.y - unbiased.y)) > 1e-2
 
 
+def test_batch_agrees_with_sim_with_the_wander_identify_measures_on_px4() -> None:
+    # (on the car's mission: on rover_path_following_px4 with the first set's gains the speed
+    # channel rings at the acceleration limit, a branch each step, and the two runs part by
+    # 8 mm at 52 s)
+    wander = (
+        "vehicle.estimate.heading_wander_rad=0.067",
+        "vehicle.estimate.heading_wander_s=3.1",
+        "vehicle.estimate.velocity_wander_rad=0.1",
+        "vehicle.estimate.velocity_wander_s=12.8",
+    )
+    sc = scenario("rover_path_following", *wander)
+    assert sc.estimate.wanders
+    [pred] = tune.simulate(sc, LEADS, keep=True)
+    assert_agrees(sc, LEADS, pred)
+    [still] = tune.simulate(scenario("rover_path_following"), LEADS)
+    assert float(np.min(pred.peak_m - still.peak_m)) > 0.02  # the wander is flown
+
+
 def test_batch_agrees_with_sim_on_a_skid_steered_waypoint_mission() -> None:
     sc = scenario("rover_waypoints", "vehicle.preset=ardupilot-rover-skid")
     assert sc.vehicle.limits.steering == "skid" and sc.vehicle.limits.speed_bound

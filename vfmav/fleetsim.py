@@ -26,7 +26,7 @@ from vfmav import metrics
 from vfmav.fleet import Fleet
 from vfmav.guidance import AT_REST_M_S, Guidance, Scenario, build, reported_state
 from vfmav.law import VehicleState
-from vfmav.model import measure
+from vfmav.model import Wander, measure
 from vfmav.runlog import RunLog
 from vfmav.traffic import Track
 from vfmav.world import Circle, World
@@ -90,6 +90,12 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
         else None
         for i, r in enumerate(runs)
     ]
+    wanders = [
+        Wander(r.scenario.estimate, r.scenario.mission.sim.seed + i)
+        if r.scenario.estimate.wanders
+        else None
+        for i, r in enumerate(runs)
+    ]
     body = fleet.body_radius_m
     n_steps = round(fleet.duration_s / dt)
     heard: list[Track] = []
@@ -135,7 +141,8 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
             vs = truth[i]
             rng = rngs[i]
             draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
-            m = measure(s, sc.estimate, draws)
+            w = wanders[i]
+            m = measure(s, sc.estimate, draws, w.at(t) if w is not None else (0.0, 0.0))
             sense = sc.avoidance is not None and bool(seen.obstacles)
             points = sc.scanner.points(seen, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
             tracks = [h.at(t) for k, h in enumerate(heard) if k != i]

@@ -177,6 +177,10 @@ def build_estimate(m: Mission) -> Estimate:
         e.position_noise_m,
         e.velocity_noise_m_s,
         e.velocity_bias_rad,
+        e.heading_wander_rad,
+        e.heading_wander_s,
+        e.velocity_wander_rad,
+        e.velocity_wander_s,
     )
 
 

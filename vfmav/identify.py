@@ -53,7 +53,7 @@ from vfmav.guidance import build
 from vfmav.law import Limits, VehicleState
 from vfmav.mavlink.link import Endpoint
 from vfmav.mavlink.telemetry import Pose
-from vfmav.model import InnerLoop, Lags, Unicycle, speed_response, yaw_response
+from vfmav.model import Estimate, InnerLoop, Lags, Unicycle, speed_response, yaw_response
 from vfmav.service import GuidanceService, Options, ServiceError
 from vfmav.service.core import Phase, Setpoint
 
@@ -187,6 +187,10 @@ class Identified:
     position_noise_m: float
     velocity_noise_m_s: float
     velocity_bias_rad: float
+    heading_wander_rad: float
+    heading_wander_s: float
+    velocity_wander_rad: float
+    velocity_wander_s: float
     speed_rms_m_s: float
     yaw_rate_rms_rad_s: float
     steering: str = "unicycle"
@@ -243,6 +247,12 @@ class Identified:
                 f"    velocity_noise_m_s: {self.velocity_noise_m_s:.3g}",
                 f"    velocity_bias_rad: {self.velocity_bias_rad:.3g}"
                 f"  # {math.degrees(self.velocity_bias_rad):.2f} deg",
+                f"    heading_wander_rad: {self.heading_wander_rad:.3g}"
+                f"  # {math.degrees(self.heading_wander_rad):.2f} deg",
+                f"    heading_wander_s: {self.heading_wander_s:.3g}",
+                f"    velocity_wander_rad: {self.velocity_wander_rad:.3g}"
+                f"  # {math.degrees(self.velocity_wander_rad):.2f} deg",
+                f"    velocity_wander_s: {self.velocity_wander_s:.3g}",
                 "# the leads these suggest (README: tuning):",
                 f"# guidance: {{speed_lead_s: {self.speed_tau_s:.3g}, yaw_lead_s: {lead:.3g}}}",
                 "",
@@ -281,6 +291,10 @@ VEHICLE_BLOCKS = {
         "position_noise_m",
         "velocity_noise_m_s",
         "velocity_bias_rad",
+        "heading_wander_rad",
+        "heading_wander_s",
+        "velocity_wander_rad",
+        "velocity_wander_s",
     ),
 }
 """Where each identified figure goes in a mission's ``vehicle`` block."""
@@ -488,11 +502,9 @@ def _white_noise_std(d2: FloatArray) -> float:
     return 1.4826 * mad / math.sqrt(6.0)
 
 
-def estimate_errors(
-    a: dict[str, FloatArray], min_speed_m_s: float = 1.0
-) -> tuple[float, float, float, float, float]:
-    """(heading bias, heading noise, position noise, velocity noise, velocity bias) from the
-    straight legs, away from setpoint changes."""
+def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Estimate:
+    """Biases, white noise and slow wander of the estimate, from the straight legs away from
+    setpoint changes."""
     t = a["t"]
     changed = (np.abs(np.diff(a["cmd_speed"], prepend=a["cmd_speed"][0])) > 1e-9) | (
         np.abs(np.diff(a["cmd_yaw_rate"], prepend=a["cmd_yaw_rate"][0])) > 1e-9
@@ -516,13 +528,105 @@ def estimate_errors(
         return _white_noise_std(np.concatenate(parts))
 
     vel_bias = velocity_bias(a, runs)
-    return (
-        bias + vel_bias,  # against the track, as the model's heading bias is
-        noise("heading"),
-        0.5 * (noise("x") + noise("y")),
-        0.5 * (noise("vx") + noise("vy")),
-        vel_bias,
+    hdg_bias = bias + vel_bias  # against the track, as the model's heading bias is
+    hdg_noise, pos_noise = noise("heading"), 0.5 * (noise("x") + noise("y"))
+    vel_noise = 0.5 * (noise("vx") + noise("vy"))
+    track, chord = _local_track(a, runs)
+    speed = np.maximum(ground, min_speed_m_s)
+    chord_var = 2.0 * pos_noise**2 / np.maximum(chord, 1e-6) ** 2
+    vel_dir = np.arctan2(a["vy"], a["vx"])
+    still = Estimate()
+    h_wander, h_time = wander(
+        a["t"],
+        runs,
+        a["heading"] - track - hdg_bias,
+        hdg_noise**2 + chord_var,
+        still.heading_wander_s,
     )
+    v_wander, v_time = wander(
+        a["t"],
+        runs,
+        vel_dir - track - vel_bias,
+        (vel_noise / speed) ** 2 + chord_var,
+        still.velocity_wander_s,
+    )
+    return Estimate(
+        hdg_bias,
+        hdg_noise,
+        pos_noise,
+        vel_noise,
+        vel_bias,
+        h_wander,
+        h_time,
+        v_wander,
+        v_time,
+    )
+
+
+TRACK_HALF_S = 0.5
+"""The local track's direction at a sample: the chord between the positions this long before
+and after it (within its straight run)."""
+WANDER_LAG_S = 1.0
+"""The lag at which a wander's correlation time is read (exp(-lag / time))."""
+
+
+def _local_track(
+    a: dict[str, FloatArray], runs: Sequence[npt.NDArray[np.intp]]
+) -> tuple[FloatArray, FloatArray]:
+    """Each straight sample's track direction and chord length (NaN outside the runs, and
+    where the chord would leave its run)."""
+    t = a["t"]
+    n = max(1, round(TRACK_HALF_S / float(np.median(np.diff(t))))) if len(t) > 1 else 1
+    track = np.full(len(t), np.nan)
+    chord = np.full(len(t), np.nan)
+    for r in runs:
+        if len(r) <= 2 * n:
+            continue
+        lo, hi = r[: -2 * n], r[2 * n :]
+        dx, dy = a["x"][hi] - a["x"][lo], a["y"][hi] - a["y"][lo]
+        track[r[n:-n]] = np.arctan2(dy, dx)
+        chord[r[n:-n]] = np.hypot(dx, dy)
+    return track, chord
+
+
+def wander(
+    t: FloatArray,
+    runs: Sequence[npt.NDArray[np.intp]],
+    error: FloatArray,
+    white_var: FloatArray,
+    default_s: float,
+) -> tuple[float, float]:
+    """(standard deviation rad, correlation time s) of a slow error against the track: its
+    variance over the straight runs less what white noise and the chord's position noise
+    explain (``white_var``, per sample), and the time from its correlation at
+    :data:`WANDER_LAG_S` within a run. No variance beyond the noise: (0, ``default_s``)."""
+    e = np.angle(np.exp(1j * error))  # wrapped; NaN off the runs' chords
+    ok = np.isfinite(e)
+    if ok.sum() < 20:
+        return 0.0, default_s
+    var = float(np.mean(e[ok] ** 2) - np.mean(white_var[ok]))
+    if var <= 0.0:
+        return 0.0, default_s
+    dt = float(np.median(np.diff(t)))
+    k = max(1, round(WANDER_LAG_S / dt))
+    num, pairs = 0.0, 0
+    for r in runs:
+        er = e[r]
+        if len(er) <= k:
+            continue
+        prod = er[:-k] * er[k:]
+        good = np.isfinite(prod)
+        num += float(np.sum(prod[good]))
+        pairs += int(good.sum())
+    rho = num / pairs / var if pairs else 0.0
+    lag = k * dt
+    if rho >= 0.99:
+        time_s = 100.0 * lag
+    elif rho <= 0.05:
+        time_s = lag / 3.0
+    else:
+        time_s = -lag / math.log(rho)
+    return math.sqrt(var), time_s
 
 
 def velocity_bias(a: dict[str, FloatArray], runs: Sequence[npt.NDArray[np.intp]]) -> float:
@@ -661,7 +765,7 @@ def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identifie
         raise ValueError("the run ended before the plan did: nothing to fit")
     (accel, tau_v, integ), rms_v = fit_speed(a, plan)
     (dead, slew, tau_w, gain, g0, recover), rms_w = fit_yaw(a, plan)
-    bias, hdg_noise, pos_noise, vel_noise, vel_bias = estimate_errors(a)
+    est = estimate_errors(a)
     turning = fit_turning(a, plan)
     # the model limits the yaw rate asked, before the loop's gain: the bound seen, over it
     yaw_max = turning.yaw_rate_max_rad_s / _output_gain(
@@ -677,11 +781,15 @@ def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identifie
         gain,
         g0,
         recover,
-        bias,
-        hdg_noise,
-        pos_noise,
-        vel_noise,
-        vel_bias,
+        est.heading_bias_rad,
+        est.heading_noise_rad,
+        est.position_noise_m,
+        est.velocity_noise_m_s,
+        est.velocity_bias_rad,
+        est.heading_wander_rad,
+        est.heading_wander_s,
+        est.velocity_wander_rad,
+        est.velocity_wander_s,
         rms_v,
         rms_w,
         turning.steering,

@@ -159,13 +159,18 @@ class EstimateSpec:
     """What the autopilot reports: heading bias (rad, + = clockwise of the truth), the
     standard deviations of white noise on heading, each position and each velocity axis, and
     the bias of the velocity's direction against the track its positions draw (rad, + =
-    clockwise)."""
+    clockwise), and the slow wander of heading and velocity direction against the track
+    (standard deviation, rad, and correlation time, s: :class:`vfmav.model.Wander`)."""
 
     heading_bias_rad: float = num(0.0, -math.pi, math.pi)
     heading_noise_rad: float = num(0.0, 0.0, 1.0)
     position_noise_m: float = num(0.0, 0.0, 100.0)
     velocity_noise_m_s: float = num(0.0, 0.0, 100.0)
     velocity_bias_rad: float = num(0.0, -math.pi, math.pi)
+    heading_wander_rad: float = num(0.0, 0.0, 1.0)
+    heading_wander_s: float = num(10.0, 0.0, 1000.0, lo_open=True)
+    velocity_wander_rad: float = num(0.0, 0.0, 1.0)
+    velocity_wander_s: float = num(3.0, 0.0, 1000.0, lo_open=True)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -1,7 +1,8 @@
 """The vehicle model shared by ``vfmav sim`` and the built-in SITL.
 
 A unicycle (paper eq. 1) behind an autopilot-like pair of inner loops, and an estimator that
-reports the state with bias and noise. Pure: no clock, no I/O, no random draws of its own.
+reports the state with bias, noise and slow wander. Pure: no clock, no I/O; the only random
+draws of its own are :class:`Wander`'s, from a seed it is given.
 
 Speed loop (what the autopilot does with a speed setpoint): the setpoint is clamped to the
 speed limits and ramped at ``limits.accel_max_m_s2`` (ArduPilot's ATC_ACCEL_MAX slews its
@@ -24,6 +25,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from vfmav.geometry import arc, wrap_pi
 from vfmav.types import Limits
@@ -68,7 +71,7 @@ class Estimate:
     reported velocity's direction against the track the reported positions draw
     (``velocity_bias_rad``, + = clockwise): an estimator that blends inertial prediction
     with its biased heading moves its positions one way and says its velocity points
-    another (ArduPilot's EKF, measured by ``vfmav identify``: 0.27 degrees on the car, 0.40
+    another (ArduPilot's EKF, measured by ``vfmav identify``: 0.28 degrees on the car, 0.40
     on the skid-steer)."""
 
     heading_bias_rad: float = 0.0
@@ -76,11 +79,67 @@ class Estimate:
     position_noise_m: float = 0.0
     velocity_noise_m_s: float = 0.0
     velocity_bias_rad: float = 0.0
+    heading_wander_rad: float = 0.0
+    """Standard deviation of the heading's slow error against the track (first-order
+    Gauss-Markov, correlation time ``heading_wander_s``; PX4's SIH rover: degrees, over
+    seconds)."""
+    heading_wander_s: float = 10.0
+    velocity_wander_rad: float = 0.0
+    """The same for the velocity's direction, correlation time ``velocity_wander_s``."""
+    velocity_wander_s: float = 3.0
 
     @property
     def noisy(self) -> bool:
         return (
             self.heading_noise_rad > 0 or self.position_noise_m > 0 or self.velocity_noise_m_s > 0
+        )
+
+    @property
+    def wanders(self) -> bool:
+        return self.heading_wander_rad > 0 or self.velocity_wander_rad > 0
+
+
+WANDER_STEP_S = 0.05
+"""The grid :class:`Wander` draws its processes on (linear between its points)."""
+
+
+class Wander:
+    """The estimate's slow errors at any time: two first-order Gauss-Markov processes (heading
+    and velocity direction, each with its standard deviation and correlation time) drawn on a
+    grid of :data:`WANDER_STEP_S` from their own seed and interpolated linearly, so that an
+    instant reads the same however often it is sampled. Time only goes forward: two grid
+    points are kept, so memory stays flat over hours."""
+
+    def __init__(self, est: Estimate, seed: int) -> None:
+        self._sd = (est.heading_wander_rad, est.velocity_wander_rad)
+        self._a = tuple(
+            math.exp(-WANDER_STEP_S / max(tau, 1e-9))
+            for tau in (est.heading_wander_s, est.velocity_wander_s)
+        )
+        self._rng = np.random.default_rng((seed, 0x57A9))
+        first = self._rng.standard_normal(2)
+        self._k = 0
+        self._lo = (float(self._sd[0] * first[0]), float(self._sd[1] * first[1]))
+        self._hi = self._next(self._lo)
+
+    def _next(self, w: tuple[float, float]) -> tuple[float, float]:
+        e = self._rng.standard_normal(2)
+        h = self._a[0] * w[0] + self._sd[0] * math.sqrt(1.0 - self._a[0] ** 2) * e[0]
+        v = self._a[1] * w[1] + self._sd[1] * math.sqrt(1.0 - self._a[1] ** 2) * e[1]
+        return float(h), float(v)
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """(heading error, velocity-direction error) in rad at ``t_s`` (s; time only goes
+        forward, to within one grid step)."""
+        k = max(0, math.floor(t_s / WANDER_STEP_S))
+        if k < self._k:
+            raise ValueError(f"the wander was asked for t = {t_s} s, behind its grid")
+        while self._k < k:
+            self._k, self._lo, self._hi = self._k + 1, self._hi, self._next(self._hi)
+        f = min(max(t_s / WANDER_STEP_S - k, 0.0), 1.0)
+        return (
+            self._lo[0] + f * (self._hi[0] - self._lo[0]),
+            self._lo[1] + f * (self._hi[1] - self._lo[1]),
         )
 
 
@@ -217,15 +276,22 @@ def yaw_response(
     return slewed, lagged, catch_up, ip.yaw_initial_gain * lagged + catch_up
 
 
-def measure(state: UnicycleState, est: Estimate, e: tuple[float, ...] = ()) -> Measured:
+def measure(
+    state: UnicycleState,
+    est: Estimate,
+    e: tuple[float, ...] = (),
+    wander: tuple[float, float] = (0.0, 0.0),
+) -> Measured:
     """What the estimator reports for ``state``; ``e`` holds five standard-normal draws
-    (x, y, vx, vy, heading) when the estimate is noisy."""
-    if est.velocity_bias_rad:
-        course = state.heading_rad + est.velocity_bias_rad
+    (x, y, vx, vy, heading) when the estimate is noisy, ``wander`` the slow errors of heading
+    and velocity direction at this instant (:meth:`Wander.at`)."""
+    turn = est.velocity_bias_rad + wander[1]
+    if turn:
+        course = state.heading_rad + turn
         vx, vy = state.speed_m_s * math.cos(course), state.speed_m_s * math.sin(course)
     else:
         vx, vy = state.velocity_ned
-    x, y, h = state.x_m, state.y_m, state.heading_rad + est.heading_bias_rad
+    x, y, h = state.x_m, state.y_m, state.heading_rad + est.heading_bias_rad + wander[0]
     if e:
         x += est.position_noise_m * e[0]
         y += est.position_noise_m * e[1]

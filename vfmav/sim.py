@@ -12,7 +12,7 @@ import numpy as np
 from vfmav import metrics
 from vfmav.guidance import AT_REST_M_S, Blocked, Guidance, Scenario, reported_state
 from vfmav.law import VehicleState
-from vfmav.model import measure
+from vfmav.model import Wander, measure
 from vfmav.runlog import RunLog
 
 
@@ -35,12 +35,13 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
     log = RunLog()
     est = scenario.estimate
     rng = np.random.default_rng(scenario.mission.sim.seed) if est.noisy else None
+    wander = Wander(est, scenario.mission.sim.seed) if est.wanders else None
     for n in range(n_steps + 1):
         t = n * dt
         # the log and the metrics hold the truth; the law sees what the estimator reports
         vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
         draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
-        m = measure(state, est, draws)
+        m = measure(state, est, draws, wander.at(t) if wander is not None else (0.0, 0.0))
         now = world.at(t)  # moving obstacles where they are at t (the world itself if none)
         points = scanner.points(now, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
         step = guidance.step(

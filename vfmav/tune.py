@@ -72,7 +72,7 @@ from vfmav.law import (
     MIN_CENTRE_DISTANCE_M,
     MIN_REF_YAW_RATE_RAD_S,
 )
-from vfmav.model import MAX_SUBSTEP_S, Lags, Unicycle
+from vfmav.model import MAX_SUBSTEP_S, Lags, Unicycle, Wander
 from vfmav.reference import WINDOW_SEGMENTS, Path
 from vfmav.types import PIVOT_SPEED_M_S, Limits
 
@@ -852,6 +852,11 @@ class _Batch:
             if est.noisy
             else None
         )
+        # the slow wander at each step (the same for every set), as vfmav sim draws it
+        self.wander = np.zeros((self.n_steps + 1, 2))
+        if est.wanders:
+            w = Wander(est, self.sc.mission.sim.seed)
+            self.wander[:] = [w.at(n * self.dt) for n in range(self.n_steps + 1)]
         st, size = self.sc.start, self.size
         self.x = np.full(size, st.x_m)
         self.y = np.full(size, st.y_m)
@@ -935,10 +940,11 @@ class _Batch:
         """:func:`vfmav.model.measure` (one draw a step, the same for every set) and
         :func:`vfmav.guidance.reported_state`: (x, y, heading, forward speed, vx, vy)."""
         est, x, y, psi, v = self.est, self.x, self.y, self.psi, self.v
-        course = psi + est.velocity_bias_rad if est.velocity_bias_rad else psi
+        turn = est.velocity_bias_rad + self.wander[n, 1]
+        course = psi + turn if turn else psi
         vx = v * np.cos(course)
         vy = v * np.sin(course)
-        hm = psi + est.heading_bias_rad
+        hm = psi + est.heading_bias_rad + self.wander[n, 0]
         if self.draws is not None:
             e = self.draws[n]
             x = x + est.position_noise_m * e[0]
