@@ -37,7 +37,7 @@ from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
 from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
-from vfmav.model import Estimate, Unicycle, UnicycleState, measure
+from vfmav.model import Estimate, Unicycle, UnicycleState, Wander, lateral_error, measure
 from vfmav.world import Circle, World, obstacles_from
 
 log = logging.getLogger(__name__)
@@ -144,6 +144,8 @@ class Autopilot:
         self._exact = False
         self.noise = cfg.estimate
         self._noise_at: tuple[int, tuple[float, ...]] = (-1, ())
+        self._wander: tuple[Estimate, Wander] | None = None
+        self._lateral = 0.0  # the velocity's lateral error from acceleration (m/s)
         self._measured: tuple[int, UnicycleState, Estimate, Measured] | None = None
         self.persona = PERSONALITIES[cfg.autopilot]()
         self.guided_timeout_s = self.persona.guided_timeout_s or cfg.guided_timeout_s
@@ -612,6 +614,7 @@ class Autopilot:
         """Physics over ``n`` periods (more than one only as :meth:`mergeable_steps` allows:
         one exact step of ``n`` periods), the clock and the world with it."""
         speed, rate = self._command()
+        before = self.state.speed_m_s
         if n == 1:
             if self.hold_start and self.guided_active:
                 self.hold_start = False
@@ -619,6 +622,10 @@ class Autopilot:
                 self.state = self.vehicle.step(self.state, speed, rate, self.dt_us / 1e6)
         else:
             self.state = self.vehicle.step(self.state, speed, rate, n * self.dt_us / 1e6)
+        if self.noise.velocity_coupling_s > 0.0:
+            self._lateral = lateral_error(
+                self.noise, self._lateral, self.state.speed_m_s - before, n * self.dt_us / 1e6
+            )
         self.t_us += n * self.dt_us
         if self._world_moves:
             self.world = self.cfg.world.at(self.t_us / 1e6)
@@ -742,7 +749,12 @@ class Autopilot:
         if n.noisy and self._noise_at[0] != self.t_us:
             rng = np.random.default_rng((self.cfg.seed, self.t_us))
             self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
-        m = measure(self.state, n, self._noise_at[1] if n.noisy else ())
+        wander = (0.0, 0.0)
+        if n.wanders:
+            if self._wander is None or self._wander[0] is not n:
+                self._wander = (n, Wander(n, self.cfg.seed))
+            wander = self._wander[1].at(self.t_us * 1e-6)
+        m = measure(self.state, n, self._noise_at[1] if n.noisy else (), wander, self._lateral)
         out: Measured = (m.x_m, m.y_m, m.vx_m_s, m.vy_m_s, m.heading_rad)
         self._measured = (self.t_us, self.state, n, out)
         return out

@@ -14,7 +14,7 @@ import pytest
 from conftest import run
 
 from vfmav import guidance, mission
-from vfmav.model import Estimate, Unicycle, UnicycleState, Wander, measure
+from vfmav.model import Estimate, Unicycle, UnicycleState, Wander, lateral_error, measure
 
 DT = 0.005
 Trace = npt.NDArray[np.float64]
@@ -182,6 +182,21 @@ def test_wander_turns_the_reported_heading_and_velocity_by_its_errors() -> None:
     assert m.heading_rad == pytest.approx(0.32)
     assert math.atan2(m.vy_m_s, m.vx_m_s) == pytest.approx(0.3 + 0.01 - 0.05)
     assert (m.x_m, m.y_m) == (0.0, 0.0)
+
+
+def test_acceleration_through_the_heading_bias_turns_the_velocity_and_fusion_takes_it_out() -> None:
+    est = Estimate(heading_bias_rad=0.02, velocity_coupling_s=1.5)
+    e, dt = 0.0, 0.01
+    for _ in range(2000):  # 20 s at 1 m/s^2: settles at bias x acceleration x time constant
+        e = lateral_error(est, e, 1.0 * dt, dt)
+    assert e == pytest.approx(0.02 * 1.0 * 1.5, rel=1e-3)
+    for _ in range(150):  # then 1.5 s at a steady speed: down to 1/e
+        e = lateral_error(est, e, 0.0, dt)
+    assert e == pytest.approx(0.03 * math.exp(-1.0), rel=1e-3)
+    s = UnicycleState(0.0, 0.0, 0.0, 4.0)  # heading north: the error points east
+    m = measure(s, est, (), (0.0, 0.0), 0.03)
+    assert (m.vx_m_s, m.vy_m_s) == pytest.approx((4.0, 0.03))
+    assert lateral_error(Estimate(heading_bias_rad=0.02), 0.5, 1.0, 1.0) == 0.0  # none
 
 
 STRAIGHT = (

@@ -197,6 +197,22 @@ def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
     assert got["velocity_bias_rad"] == 0.0 and "a wander, not a bias" in stderr
 
 
+def test_identify_measures_the_velocity_error_from_acceleration_through_the_heading_bias(
+    tmp_path: Path,
+) -> None:
+    # GIVEN the car with an estimate as smooth as ArduPilot SITL's (identify there: 1-2 mm,
+    # 0.1 mm/s) whose velocity errs by its heading bias times the acceleration, taken out
+    # in 1 s (identify on the real car: 0.93 s)
+    est = "heading_bias_rad: 0.021, velocity_coupling_s: 1.0, position_noise_m: 0.002"
+    got, _ = identified(
+        tmp_path,
+        f"vehicle: {{preset: ardupilot-rover, estimate: {{{est}, velocity_noise_m_s: 0.001}}}}\n"
+        "sitl: {seed: 1}\n",
+    )
+    assert got["velocity_coupling_s"] == pytest.approx(1.0, rel=0.15)
+    assert got["heading_bias_rad"] == pytest.approx(0.021, rel=0.1)
+
+
 def test_identify_tells_a_skid_steer_from_a_car_and_measures_its_pivot(tmp_path: Path) -> None:
     # GIVEN the skid-steered preset behind ArduPilot's scheduler rule (50 Hz streams denied)
     got, stderr = identified(

@@ -113,6 +113,18 @@ def test_batch_agrees_with_sim_with_the_wander_identify_measures_on_px4() -> Non
     assert float(np.min(pred.peak_m - still.peak_m)) > 0.02  # the wander is flown
 
 
+def test_batch_agrees_with_sim_with_the_acceleration_coupling_identify_measures() -> None:
+    # rover_curve starts at rest and speeds up: the coupling acts
+    coupled = ("vehicle.estimate.heading_bias_rad=0.021", "vehicle.estimate.velocity_coupling_s=1")
+    sets = tune.GainSets.of([(0.4, 1.26, 0.65, 0.15), (1.0, 1.0, 1.0, 0.3)])
+    sc = scenario("rover_curve", *coupled)
+    [pred] = tune.simulate(sc, sets, keep=True)
+    assert_agrees(sc, sets, pred)
+    [plain] = tune.simulate(scenario("rover_curve", coupled[0]), sets, keep=True)
+    assert pred.x is not None and plain.x is not None
+    assert np.max(np.abs(pred.x - plain.x)) > 1e-2  # and it is flown
+
+
 def test_batch_agrees_with_sim_on_a_skid_steered_waypoint_mission() -> None:
     sc = scenario("rover_waypoints", "vehicle.preset=ardupilot-rover-skid")
     assert sc.vehicle.limits.steering == "skid" and sc.vehicle.limits.speed_bound

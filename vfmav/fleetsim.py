@@ -26,7 +26,7 @@ from vfmav import metrics
 from vfmav.fleet import Fleet
 from vfmav.guidance import AT_REST_M_S, Guidance, Scenario, build, reported_state
 from vfmav.law import VehicleState
-from vfmav.model import Wander, measure
+from vfmav.model import Wander, lateral_error, measure
 from vfmav.runlog import RunLog
 from vfmav.traffic import Track
 from vfmav.world import Circle, World
@@ -96,6 +96,7 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
         else None
         for i, r in enumerate(runs)
     ]
+    lateral = [0.0] * len(runs)
     body = fleet.body_radius_m
     n_steps = round(fleet.duration_s / dt)
     heard: list[Track] = []
@@ -142,7 +143,7 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
             rng = rngs[i]
             draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
             w = wanders[i]
-            m = measure(s, sc.estimate, draws, w.at(t) if w is not None else (0.0, 0.0))
+            m = measure(s, sc.estimate, draws, w.at(t) if w is not None else (0.0, 0.0), lateral[i])
             sense = sc.avoidance is not None and bool(seen.obstacles)
             points = sc.scanner.points(seen, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
             tracks = [h.at(t) for k, h in enumerate(heard) if k != i]
@@ -161,9 +162,14 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
                 stopped[i] = True
             commands.append(step.command)
         if n < n_steps:
+            before = states
             states = [
                 s if stopped[i] else r.scenario.vehicle.step(s, c.speed_m_s, c.yaw_rate_rad_s, dt)
                 for i, (r, s, c) in enumerate(zip(runs, states, commands, strict=True))
+            ]
+            lateral = [
+                lateral_error(r.scenario.estimate, e, s.speed_m_s - b.speed_m_s, dt)
+                for r, e, s, b in zip(runs, lateral, states, before, strict=True)
             ]
     for r, g in zip(runs, guidances, strict=True):
         sc = r.scenario

@@ -181,6 +181,7 @@ def build_estimate(m: Mission) -> Estimate:
         e.heading_wander_s,
         e.velocity_wander_rad,
         e.velocity_wander_s,
+        e.velocity_coupling_s,
     )
 
 

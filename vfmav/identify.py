@@ -27,7 +27,9 @@ squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent
   less the direction of the chord the reported positions draw (weighted by the run's length);
   heading bias = mean of (heading - course over ground) while driving straight, plus the
   velocity bias (so that both are against the track, as the model takes them); noise
-  from second differences of heading, position and velocity on the straight legs.
+  from second differences of heading, position and velocity on the straight legs; the slow
+  wander of heading and velocity direction against each sample's local track (the variance
+  beyond that noise, and the correlation time at 1 s): see :func:`wander`.
 
 A dead time includes everything between the setpoint leaving and the vehicle answering (link,
 autopilot loop, actuator), which is what guidance has to lead. Anything that goes wrong (the
@@ -191,6 +193,7 @@ class Identified:
     heading_wander_s: float
     velocity_wander_rad: float
     velocity_wander_s: float
+    velocity_coupling_s: float
     speed_rms_m_s: float
     yaw_rate_rms_rad_s: float
     steering: str = "unicycle"
@@ -253,6 +256,7 @@ class Identified:
                 f"    velocity_wander_rad: {self.velocity_wander_rad:.3g}"
                 f"  # {math.degrees(self.velocity_wander_rad):.2f} deg",
                 f"    velocity_wander_s: {self.velocity_wander_s:.3g}",
+                f"    velocity_coupling_s: {self.velocity_coupling_s:.3g}",
                 "# the leads these suggest (README: tuning):",
                 f"# guidance: {{speed_lead_s: {self.speed_tau_s:.3g}, yaw_lead_s: {lead:.3g}}}",
                 "",
@@ -295,6 +299,7 @@ VEHICLE_BLOCKS = {
         "heading_wander_s",
         "velocity_wander_rad",
         "velocity_wander_s",
+        "velocity_coupling_s",
     ),
 }
 """Where each identified figure goes in a mission's ``vehicle`` block."""
@@ -560,7 +565,75 @@ def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Est
         h_time,
         v_wander,
         v_time,
+        velocity_coupling(a, hdg_bias, vel_bias, vel_noise, pos_noise),
     )
+
+
+COUPLING_MIN_SPEED_M_S = 1.5
+"""Straight samples below this speed are left out of the coupling's fit (a slow vehicle's
+track direction is the least certain)."""
+COUPLING_TIMES_S = tuple(float(x) for x in np.geomspace(0.2, 20.0, 40))
+"""The time constants the coupling's fit tries."""
+COUPLING_GAIN = 0.8
+"""The coupling is taken when it leaves at most this share of the lateral error's variance
+beyond what the white noise explains."""
+
+
+def velocity_coupling(
+    a: dict[str, FloatArray],
+    heading_bias: float,
+    vel_bias: float,
+    vel_noise: float,
+    pos_noise: float,
+) -> float:
+    """The time constant (s) of the velocity's lateral error from acceleration through the
+    heading bias (:func:`vfmav.model.lateral_error`), fitted on every straight sample at speed,
+    speed steps included: the lateral velocity against the local track, less the velocity
+    bias, against the model's response to the measured acceleration, over a grid of times.
+    0 (none, said in the log) when the best leaves more than :data:`COUPLING_GAIN` of the
+    error's variance beyond the white noise's (the velocity's, and the position's on the
+    track's chord), or there is no heading bias to couple through."""
+    t = a["t"]
+    ground = np.hypot(a["vx"], a["vy"])
+    turned = np.abs(np.diff(a["cmd_yaw_rate"], prepend=a["cmd_yaw_rate"][0])) > 1e-9
+    turn_t = np.concatenate(([-1e9], t[turned]))
+    since_turn = t - turn_t[np.searchsorted(turn_t, t, side="right") - 1]
+    straight = (
+        (np.abs(a["cmd_yaw_rate"]) < 1e-9)
+        & (ground >= COUPLING_MIN_SPEED_M_S)
+        & (since_turn >= SETTLE_S)  # the speed steps are the fit's; a turn's wake is not
+    )
+    idx = np.nonzero(straight)[0]
+    runs = [r for r in np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1) if len(r) >= 10]
+    track, chord = _local_track(a, runs)
+    seen = np.isfinite(track)
+    if seen.sum() < 20 or heading_bias == 0.0:
+        return 0.0
+    vel_dir = np.arctan2(a["vy"], a["vx"])
+    lateral = ground * np.angle(np.exp(1j * (vel_dir - track - vel_bias)))
+    accel = np.gradient(ground, t)
+    dt = np.diff(t, prepend=t[0])
+    white = float(np.mean(vel_noise**2 + ground[seen] ** 2 * 2.0 * pos_noise**2 / chord[seen] ** 2))
+    base = float(np.mean(lateral[seen] ** 2)) - white
+    best_tau, best = 0.0, base
+    for tau in COUPLING_TIMES_S:
+        decay = np.exp(-dt / tau)
+        drive = heading_bias * tau * (1.0 - decay) * np.concatenate(([0.0], accel[:-1]))
+        e = np.zeros(len(t))
+        for i in range(1, len(t)):
+            e[i] = e[i - 1] * decay[i] + drive[i]
+        left = float(np.mean((lateral[seen] - e[seen]) ** 2)) - white
+        if left < best:
+            best_tau, best = tau, left
+    if base <= 0.0 or best > COUPLING_GAIN * base:
+        log.info(
+            "the velocity's lateral error from acceleration: none found (%.4f m/s RMS beyond "
+            "the noise, %.4f with the best time constant): velocity_coupling_s 0",
+            math.sqrt(max(base, 0.0)),
+            math.sqrt(max(best, 0.0)),
+        )
+        return 0.0
+    return best_tau
 
 
 TRACK_HALF_S = 0.5
@@ -790,6 +863,7 @@ def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identifie
         est.heading_wander_s,
         est.velocity_wander_rad,
         est.velocity_wander_s,
+        est.velocity_coupling_s,
         rms_v,
         rms_w,
         turning.steering,

@@ -160,7 +160,9 @@ class EstimateSpec:
     standard deviations of white noise on heading, each position and each velocity axis, and
     the bias of the velocity's direction against the track its positions draw (rad, + =
     clockwise), and the slow wander of heading and velocity direction against the track
-    (standard deviation, rad, and correlation time, s: :class:`vfmav.model.Wander`)."""
+    (standard deviation, rad, and correlation time, s: :class:`vfmav.model.Wander`), and the
+    time constant of the velocity's error from acceleration through the heading bias (s, 0 =
+    none: :func:`vfmav.model.lateral_error`)."""
 
     heading_bias_rad: float = num(0.0, -math.pi, math.pi)
     heading_noise_rad: float = num(0.0, 0.0, 1.0)
@@ -171,6 +173,7 @@ class EstimateSpec:
     heading_wander_s: float = num(10.0, 0.0, 1000.0, lo_open=True)
     velocity_wander_rad: float = num(0.0, 0.0, 1.0)
     velocity_wander_s: float = num(3.0, 0.0, 1000.0, lo_open=True)
+    velocity_coupling_s: float = num(0.0, 0.0, 100.0)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -87,6 +87,11 @@ class Estimate:
     velocity_wander_rad: float = 0.0
     """The same for the velocity's direction, correlation time ``velocity_wander_s``."""
     velocity_wander_s: float = 3.0
+    velocity_coupling_s: float = 0.0
+    """The reported velocity's error from acceleration: an estimator that integrates its
+    accelerometers through its heading error (``heading_bias_rad``) gains a lateral velocity
+    error of that bias times the acceleration, which its position fusion takes out with this
+    time constant (s; 0 = none). ArduPilot's EKF, by ``vfmav identify``: 1.3-1.5 s."""
 
     @property
     def noisy(self) -> bool:
@@ -97,6 +102,17 @@ class Estimate:
     @property
     def wanders(self) -> bool:
         return self.heading_wander_rad > 0 or self.velocity_wander_rad > 0
+
+
+def lateral_error(est: Estimate, error_m_s: float, speed_change_m_s: float, dt_s: float) -> float:
+    """The reported velocity's lateral error (m/s, + = to the right) after ``dt_s`` in which the
+    true speed changed by ``speed_change_m_s`` (at a constant acceleration): first order toward
+    ``heading_bias_rad`` times the acceleration, time constant ``velocity_coupling_s``."""
+    tau = est.velocity_coupling_s
+    if tau <= 0.0 or dt_s <= 0.0:
+        return 0.0
+    decay = math.exp(-dt_s / tau)
+    return error_m_s * decay + est.heading_bias_rad * speed_change_m_s / dt_s * tau * (1.0 - decay)
 
 
 WANDER_STEP_S = 0.05
@@ -281,16 +297,21 @@ def measure(
     est: Estimate,
     e: tuple[float, ...] = (),
     wander: tuple[float, float] = (0.0, 0.0),
+    lateral_m_s: float = 0.0,
 ) -> Measured:
     """What the estimator reports for ``state``; ``e`` holds five standard-normal draws
     (x, y, vx, vy, heading) when the estimate is noisy, ``wander`` the slow errors of heading
-    and velocity direction at this instant (:meth:`Wander.at`)."""
+    and velocity direction at this instant (:meth:`Wander.at`), ``lateral_m_s`` the velocity's
+    lateral error from acceleration (:func:`lateral_error`)."""
     turn = est.velocity_bias_rad + wander[1]
     if turn:
         course = state.heading_rad + turn
         vx, vy = state.speed_m_s * math.cos(course), state.speed_m_s * math.sin(course)
     else:
         vx, vy = state.velocity_ned
+    if lateral_m_s:
+        vx -= lateral_m_s * math.sin(state.heading_rad)
+        vy += lateral_m_s * math.cos(state.heading_rad)
     x, y, h = state.x_m, state.y_m, state.heading_rad + est.heading_bias_rad + wander[0]
     if e:
         x += est.position_noise_m * e[0]

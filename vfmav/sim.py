@@ -12,7 +12,7 @@ import numpy as np
 from vfmav import metrics
 from vfmav.guidance import AT_REST_M_S, Blocked, Guidance, Scenario, reported_state
 from vfmav.law import VehicleState
-from vfmav.model import Wander, measure
+from vfmav.model import Wander, lateral_error, measure
 from vfmav.runlog import RunLog
 
 
@@ -36,12 +36,13 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
     est = scenario.estimate
     rng = np.random.default_rng(scenario.mission.sim.seed) if est.noisy else None
     wander = Wander(est, scenario.mission.sim.seed) if est.wanders else None
+    lateral = 0.0
     for n in range(n_steps + 1):
         t = n * dt
         # the log and the metrics hold the truth; the law sees what the estimator reports
         vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
         draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
-        m = measure(state, est, draws, wander.at(t) if wander is not None else (0.0, 0.0))
+        m = measure(state, est, draws, wander.at(t) if wander is not None else (0.0, 0.0), lateral)
         now = world.at(t)  # moving obstacles where they are at t (the world itself if none)
         points = scanner.points(now, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
         step = guidance.step(
@@ -52,9 +53,11 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
         if guidance.blocked is not None and abs(state.speed_m_s) < AT_REST_M_S:
             break  # stopped before what blocks the way: the run ends, as the service's does
         if n < n_steps:
+            before = state.speed_m_s
             state = scenario.vehicle.step(
                 state, step.command.speed_m_s, step.command.yaw_rate_rad_s, dt
             )
+            lateral = lateral_error(est, lateral, state.speed_m_s - before, dt)
     result = metrics.compute(
         log.series(bool(world.obstacles)), scenario.path, scenario.mission.service.tolerance_m
     )

@@ -862,6 +862,7 @@ class _Batch:
         self.y = np.full(size, st.y_m)
         self.psi = np.full(size, st.heading_rad)
         self.v = np.full(size, st.speed_m_s)
+        self.lateral = np.zeros(size)  # the velocity's error from acceleration (m/s)
         self.ramp = self.v.copy()
         self.integral = np.zeros(size)
         self.delayed = np.zeros(size)
@@ -944,6 +945,9 @@ class _Batch:
         course = psi + turn if turn else psi
         vx = v * np.cos(course)
         vy = v * np.sin(course)
+        if est.velocity_coupling_s > 0.0:
+            vx = vx - self.lateral * np.sin(psi)
+            vy = vy + self.lateral * np.cos(psi)
         hm = psi + est.heading_bias_rad + self.wander[n, 0]
         if self.draws is not None:
             e = self.draws[n]
@@ -1178,6 +1182,11 @@ class _Batch:
             x = x + chord * np.cos(mid)
             y = y + chord * np.sin(mid)
             psi = mid + half
+        tau = self.est.velocity_coupling_s
+        if tau > 0.0:  # vfmav.model.lateral_error
+            decay = math.exp(-self.dt / tau)
+            gain = self.est.heading_bias_rad / self.dt * tau * (1.0 - decay)
+            self.lateral = self.lateral * decay + gain * (v - self.v)
         self.x, self.y, self.psi, self.v = x, y, _wrap_pi(psi), v
         self.ramp, self.integral = ramp, integral
         self.slewed, self.lagged, self.catch_up = slewed, lagged, catch_up
