@@ -105,11 +105,13 @@ def test_batch_agrees_with_sim_with_the_wander_identify_measures_on_px4() -> Non
         "vehicle.estimate.velocity_wander_rad=0.1",
         "vehicle.estimate.velocity_wander_s=12.8",
     )
-    sc = scenario("rover_path_following", *wander)
+    # PX4's course filter: the heading's wander reaches the law as well as the velocity's
+    filtered = "guidance.course_filter_s=20"
+    sc = scenario("rover_path_following", filtered, *wander)
     assert sc.estimate.wanders
     [pred] = tune.simulate(sc, LEADS, keep=True)
     assert_agrees(sc, LEADS, pred)
-    [still] = tune.simulate(scenario("rover_path_following"), LEADS)
+    [still] = tune.simulate(scenario("rover_path_following", filtered), LEADS)
     assert float(np.min(pred.peak_m - still.peak_m)) > 0.02  # the wander is flown
 
 
