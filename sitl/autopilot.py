@@ -681,8 +681,15 @@ class Autopilot:
         self.emit_due(clock_us)
 
     def restart_schedule(self) -> None:
-        self.next_due = dict.fromkeys(self.interval_us, self.t_us)
-        self._next_any = self.t_us
+        """Lockstep's time starts: each stream next due one of its intervals from now. The
+        frames at this instant would repeat the stamp of the frozen ones the companion has
+        seen (a pose it takes as not fresh, and leaves unanswered); the first pose frame after
+        them is fresh, and awaited like every other."""
+        self.next_due = {
+            name: self.t_us + max(interval, 0) for name, interval in self.interval_us.items()
+        }
+        due = [self.next_due[n] for n, i in self.interval_us.items() if i > 0]
+        self._next_any = min(due) if due else self.t_us
 
     def emit_due(self, clock_us: int) -> None:
         if clock_us < self._next_any:  # most physics steps: nothing is due

@@ -473,8 +473,7 @@ class FleetServer:
                 frozen = False
                 log.info("%s: every vehicle is armed in guided: time starts", self.name)
                 for ap in aps:
-                    ap.restart_schedule()
-                    ap.emit_due(ap.t_us)  # the first pose frames, at t = 0
+                    ap.restart_schedule()  # the first pose frames one interval on
                 self.flush()
             now_lockstep = p.lockstep and any(ap.guided_active for ap in aps)
             if now_lockstep != lockstepping:  # re-anchor real-time pacing

@@ -350,9 +350,11 @@ class SitlServer:
                     await asyncio.sleep(ap.dt_us / 1e6)
                     continue
                 frozen = False
+                # the first pose frame one interval on, its reply awaited like every other
+                # (a frame at t = 0 would repeat the frozen ones' stamp: whether the
+                # companion's one fresh pose at t = 0 came before the arming or after it
+                # moved its mission's start by a frame from run to run)
                 ap.restart_schedule()
-                ap.emit_due(ap.t_us)  # the first pose frame, at t = 0: its reply starts time
-                self.flush()
             now_lockstep = p.lockstep and ap.guided_active
             if now_lockstep != lockstepping:  # re-anchor real-time pacing
                 lockstepping = now_lockstep
