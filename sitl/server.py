@@ -271,23 +271,24 @@ class SitlServer:
             return
         if not out:
             return
-        everyone: list[bytes] = []
-        direct: dict[Peer, list[bytes]] = {}
+        # in the order encoded, one write per run of frames to one destination (fewer
+        # syscalls): a signed frame sent after one with a later timestamp, on the same
+        # stream, is rejected as replayed (a TIMESYNC answer queued before a pose was)
+        runs: list[tuple[Peer | None, list[bytes]]] = []
         relayed: list[bytes] = []
         for msg, peer in out:
             data = self.ap.codec.encode(msg)
             if peer is None:
-                everyone.append(data)
                 kind = msg.get_type()
                 if kind == "LOCAL_POSITION_NED":
                     self._pose_sent(self.ap.t_us)
                 elif kind in self.relay_types:
                     relayed.append(data)
+            if runs and runs[-1][0] == peer:
+                runs[-1][1].append(data)
             else:
-                direct.setdefault(peer, []).append(data)
-        if everyone:  # one write per destination: fewer syscalls
-            self.sink(b"".join(everyone), None)
-        for peer, chunks in direct.items():
+                runs.append((peer, [data]))
+        for peer, chunks in runs:
             self.sink(b"".join(chunks), peer)
         if relayed and self.relay is not None:
             self.relay(b"".join(relayed))

@@ -141,6 +141,26 @@ def test_signing_sitl_ignores_unsigned_and_wrongly_signed_clients(tmp_path: Path
     assert saved > signing_io.now_units() - 60 * signing_io.UNITS_PER_S
 
 
+def test_signing_sitl_sends_its_frames_in_the_order_it_signed_them(tmp_path: Path) -> None:
+    # GIVEN one write holding a TIMESYNC request, then a mode change (answered with a direct
+    # TIMESYNC, a heartbeat to everyone and a direct COMMAND_ACK, all signed in that order)
+    key = key_file(tmp_path)
+    with sitl("--signing-key", str(key)) as s:
+        gcs = signed(connect(s.tcp()), key_of(key))
+        assert heartbeat(gcs) == (HOLD, False)
+        for attempt in range(5):
+            ts1 = 1000 + attempt
+            both = gcs.mav.timesync_encode(0, ts1).pack(gcs.mav) + gcs.mav.command_long_encode(
+                1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED if attempt % 2 else HOLD, 0, 0, 0, 0, 0
+            ).pack(gcs.mav)
+            gcs.write(both)
+            # THEN the TIMESYNC answer is not sent after the heartbeat signed later (the
+            # client would reject it as replayed, and never see it)
+            answer = recv(gcs, "TIMESYNC", 3.0, ts1=ts1)
+            assert answer is not None and answer.tc1 != 0, attempt
+        gcs.close()
+
+
 # -- (b) the service with a key: it flies, and forged poses do not reach it -----------------
 def test_demo_with_a_signing_key_flies(tmp_path: Path) -> None:
     key = key_file(tmp_path, bytes(range(100, 132)))  # 32 raw bytes
