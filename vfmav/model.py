@@ -91,7 +91,8 @@ class Estimate:
     """The reported velocity's error from acceleration: an estimator that integrates its
     accelerometers through its heading error (``heading_bias_rad``) gains a lateral velocity
     error of that bias times the acceleration, which its position fusion takes out with this
-    time constant (s; 0 = none). ArduPilot's EKF, by ``vfmav identify``: 1.3-1.5 s."""
+    time constant (s; 0 = none). ArduPilot's EKF, by ``vfmav identify``: 0.93 s (car), 1.04 s
+    (skid)."""
 
     @property
     def noisy(self) -> bool:
