@@ -170,19 +170,7 @@ def build_vehicle(m: Mission) -> Unicycle:
 
 
 def build_estimate(m: Mission) -> Estimate:
-    e = m.vehicle.estimate
-    return Estimate(
-        e.heading_bias_rad,
-        e.heading_noise_rad,
-        e.position_noise_m,
-        e.velocity_noise_m_s,
-        e.velocity_bias_rad,
-        e.heading_wander_rad,
-        e.heading_wander_s,
-        e.velocity_wander_rad,
-        e.velocity_wander_s,
-        e.velocity_coupling_s,
-    )
+    return Estimate(**dataclasses.asdict(m.vehicle.estimate))  # the same fields, by name
 
 
 def build(m: Mission, home: Home | None = None) -> Scenario:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -207,6 +208,14 @@ class Identified:
     def _limit(self, value: float) -> str:
         return ".inf" if math.isinf(value) else f"{value:.3g}"
 
+    def _estimate_line(self, name: str) -> str:
+        """One ``estimate`` field, an angle's bias or wander also in degrees."""
+        value = getattr(self, name)
+        degrees = name.endswith(("_bias_rad", "_wander_rad"))
+        return f"    {name}: {value:.3g}" + (
+            f"  # {math.degrees(value):.2f} deg" if degrees else ""
+        )
+
     def vehicle_yaml(self) -> str:
         """The ``vehicle`` block to paste into a mission (and the leads it suggests)."""
         lead = self.yaw_dead_time_s + self.yaw_rate_tau_s
@@ -243,20 +252,7 @@ class Identified:
                 f"    yaw_initial_gain: {self.yaw_initial_gain:.3g}",
                 f"    yaw_recover_s: {self.yaw_recover_s:.3g}",
                 "  estimate:",
-                f"    heading_bias_rad: {self.heading_bias_rad:.3g}"
-                f"  # {math.degrees(self.heading_bias_rad):.2f} deg",
-                f"    heading_noise_rad: {self.heading_noise_rad:.3g}",
-                f"    position_noise_m: {self.position_noise_m:.3g}",
-                f"    velocity_noise_m_s: {self.velocity_noise_m_s:.3g}",
-                f"    velocity_bias_rad: {self.velocity_bias_rad:.3g}"
-                f"  # {math.degrees(self.velocity_bias_rad):.2f} deg",
-                f"    heading_wander_rad: {self.heading_wander_rad:.3g}"
-                f"  # {math.degrees(self.heading_wander_rad):.2f} deg",
-                f"    heading_wander_s: {self.heading_wander_s:.3g}",
-                f"    velocity_wander_rad: {self.velocity_wander_rad:.3g}"
-                f"  # {math.degrees(self.velocity_wander_rad):.2f} deg",
-                f"    velocity_wander_s: {self.velocity_wander_s:.3g}",
-                f"    velocity_coupling_s: {self.velocity_coupling_s:.3g}",
+                *(self._estimate_line(name) for name in VEHICLE_BLOCKS["estimate"]),
                 "# the leads these suggest (README: tuning):",
                 f"# guidance: {{speed_lead_s: {self.speed_tau_s:.3g}, yaw_lead_s: {lead:.3g}}}",
                 "",
@@ -289,18 +285,7 @@ VEHICLE_BLOCKS = {
         "yaw_initial_gain",
         "yaw_recover_s",
     ),
-    "estimate": (
-        "heading_bias_rad",
-        "heading_noise_rad",
-        "position_noise_m",
-        "velocity_noise_m_s",
-        "velocity_bias_rad",
-        "heading_wander_rad",
-        "heading_wander_s",
-        "velocity_wander_rad",
-        "velocity_wander_s",
-        "velocity_coupling_s",
-    ),
+    "estimate": tuple(f.name for f in dataclasses.fields(Estimate)),
 }
 """Where each identified figure goes in a mission's ``vehicle`` block."""
 
@@ -507,23 +492,32 @@ def _white_noise_std(d2: FloatArray) -> float:
     return 1.4826 * mad / math.sqrt(6.0)
 
 
+def _since_change(a: dict[str, FloatArray], *keys: str) -> FloatArray:
+    """Each sample's time (s) since any of the setpoints ``keys`` last changed."""
+    changed = np.zeros(len(a["t"]), dtype=bool)
+    for key in keys:
+        changed |= np.abs(np.diff(a[key], prepend=a[key][0])) > 1e-9
+    change_t = np.concatenate(([-1e9], a["t"][changed]))
+    return np.asarray(a["t"] - change_t[np.searchsorted(change_t, a["t"], side="right") - 1])
+
+
+def _runs(mask: npt.NDArray[np.bool_], min_len: int = 10) -> list[npt.NDArray[np.intp]]:
+    """The index runs where ``mask`` holds, at least ``min_len`` samples long."""
+    idx = np.nonzero(mask)[0]
+    return [r for r in np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1) if len(r) >= min_len]
+
+
 def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Estimate:
     """Biases, white noise and slow wander of the estimate, from the straight legs away from
     setpoint changes."""
-    t = a["t"]
-    changed = (np.abs(np.diff(a["cmd_speed"], prepend=a["cmd_speed"][0])) > 1e-9) | (
-        np.abs(np.diff(a["cmd_yaw_rate"], prepend=a["cmd_yaw_rate"][0])) > 1e-9
-    )
-    change_t = np.concatenate(([-1e9], t[changed]))
-    since = t - change_t[np.searchsorted(change_t, t, side="right") - 1]
+    since = _since_change(a, "cmd_speed", "cmd_yaw_rate")
     ground = np.hypot(a["vx"], a["vy"])
     straight = (np.abs(a["cmd_yaw_rate"]) < 1e-9) & (ground >= min_speed_m_s) & (since >= SETTLE_S)
     if straight.sum() < 20:
         raise ValueError("too few straight samples at speed to estimate the heading")
     course = np.arctan2(a["vy"], a["vx"])
     bias = float(np.mean(np.angle(np.exp(1j * (a["heading"] - course)))[straight]))
-    idx = np.nonzero(straight)[0]
-    runs = [r for r in np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1) if len(r) >= 10]
+    runs = _runs(straight)
 
     def noise(key: str) -> float:
         parts = [
@@ -595,16 +589,13 @@ def velocity_coupling(
     track's chord), or there is no heading bias to couple through."""
     t = a["t"]
     ground = np.hypot(a["vx"], a["vy"])
-    turned = np.abs(np.diff(a["cmd_yaw_rate"], prepend=a["cmd_yaw_rate"][0])) > 1e-9
-    turn_t = np.concatenate(([-1e9], t[turned]))
-    since_turn = t - turn_t[np.searchsorted(turn_t, t, side="right") - 1]
     straight = (
         (np.abs(a["cmd_yaw_rate"]) < 1e-9)
         & (ground >= COUPLING_MIN_SPEED_M_S)
-        & (since_turn >= SETTLE_S)  # the speed steps are the fit's; a turn's wake is not
+        # the speed steps are the fit's; a turn's wake is not
+        & (_since_change(a, "cmd_yaw_rate") >= SETTLE_S)
     )
-    idx = np.nonzero(straight)[0]
-    runs = [r for r in np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1) if len(r) >= 10]
+    runs = _runs(straight)
     track, chord = _local_track(a, runs)
     seen = np.isfinite(track)
     if seen.sum() < 20 or heading_bias == 0.0:
@@ -672,7 +663,8 @@ def wander(
     """(standard deviation rad, correlation time s) of a slow error against the track: its
     variance over the straight runs less what white noise and the chord's position noise
     explain (``white_var``, per sample), and the time from its correlation at
-    :data:`WANDER_LAG_S` within a run. No variance beyond the noise: (0, ``default_s``)."""
+    :data:`WANDER_LAG_S` within a run (a correlation of 0.99 or more reads 100 lags, one of
+    0.05 or less a third of a lag). No variance beyond the noise: (0, ``default_s``)."""
     e = np.angle(np.exp(1j * error))  # wrapped; NaN off the runs' chords
     ok = np.isfinite(e)
     if ok.sum() < 20:
@@ -854,25 +846,16 @@ def fit(record: Record, plan: Plan, telemetry_rate_hz: float = 0.0) -> Identifie
         gain,
         g0,
         recover,
-        est.heading_bias_rad,
-        est.heading_noise_rad,
-        est.position_noise_m,
-        est.velocity_noise_m_s,
-        est.velocity_bias_rad,
-        est.heading_wander_rad,
-        est.heading_wander_s,
-        est.velocity_wander_rad,
-        est.velocity_wander_s,
-        est.velocity_coupling_s,
-        rms_v,
-        rms_w,
-        turning.steering,
-        turning.turn_radius_min_m,
-        turning.lateral_accel_max_m_s2,
-        yaw_max,
-        turning.pivot_yaw_rate_max_rad_s,
-        turning.speed_max_m_s,
-        telemetry_rate_hz,
+        **dataclasses.asdict(est),
+        speed_rms_m_s=rms_v,
+        yaw_rate_rms_rad_s=rms_w,
+        steering=turning.steering,
+        turn_radius_min_m=turning.turn_radius_min_m,
+        lateral_accel_max_m_s2=turning.lateral_accel_max_m_s2,
+        yaw_rate_max_rad_s=yaw_max,
+        pivot_yaw_rate_max_rad_s=turning.pivot_yaw_rate_max_rad_s,
+        speed_max_m_s=turning.speed_max_m_s,
+        telemetry_rate_hz=telemetry_rate_hz,
     )
 
 
