@@ -173,27 +173,67 @@ def test_identify_takes_a_velocity_bias_the_runs_agree_on_and_not_a_wander(
     assert "a wander, not a bias" in caplog.text
 
 
+def gauss_markov_runs(
+    tau_s: float, lengths_s: list[float], dt: float = 0.04, seed: int = 1
+) -> tuple[Any, Any, Any]:
+    """A unit first-order Gauss-Markov error seen in separate runs (t, runs, error)."""
+    rng = np.random.default_rng(seed)
+    a = np.exp(-dt / tau_s)
+    parts, runs, start = [], [], 0
+    for length in lengths_s:
+        n = round(length / dt)
+        x = np.empty(n)
+        x[0] = rng.standard_normal()
+        for i in range(1, n):
+            x[i] = a * x[i - 1] + np.sqrt(1.0 - a * a) * rng.standard_normal()
+        parts.append(np.concatenate([x, np.full(10, np.nan)]))
+        runs.append(np.arange(start, start + n))
+        start += n + 10
+    error = np.concatenate(parts)
+    return np.arange(len(error)) * dt, runs, error
+
+
+def test_wander_fit_recovers_a_correlation_time_longer_than_each_run() -> None:
+    # GIVEN a 10 s wander seen in forty runs of 20 s, each taken less its own mean (which
+    # takes away most of what is slower than the run)
+    t, runs, error = gauss_markov_runs(10.0, [20.0] * 40)
+    sd, tau = identify_mod.wander(t, runs, error, default_s=3.0)
+    # THEN the fit, which expects the mean taken out, reads it within 25%
+    assert tau == pytest.approx(10.0, rel=0.25) and sd == pytest.approx(1.0, rel=0.15)
+    # where the plain correlation of the mean-removed runs at 1 s reads it as some 3 s
+    k = 25
+    segs = [error[r] - error[r].mean() for r in runs]
+    rho = sum(float(np.sum(s[:-k] * s[k:])) for s in segs) / sum(float(np.sum(s * s)) for s in segs)
+    assert -1.0 / np.log(rho) < 5.0
+    # and white noise, which the fit's lags leave out, does not move it
+    noisy = error + 0.5 * np.random.default_rng(2).standard_normal(len(error))
+    assert identify_mod.wander(t, runs, noisy, 3.0)[1] == pytest.approx(tau, rel=0.2)
+
+
 def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
     tmp_path: Path,
 ) -> None:
-    # GIVEN PX4's SIH rover as identify measured it: degrees of slow error against the track
+    # GIVEN PX4's SIH rover's estimate with a wander of the size and times the law's real
+    # runs show: the heading some 4 degrees off the track over many seconds, the velocity's
+    # direction 8 over a few
     wander = {
-        "heading_wander_rad": 0.067,
-        "heading_wander_s": 3.0,
-        "velocity_wander_rad": 0.1,
-        "velocity_wander_s": 3.0,
+        "heading_wander_rad": 0.07,
+        "heading_wander_s": 12.0,
+        "velocity_wander_rad": 0.15,
+        "velocity_wander_s": 4.0,
     }
     est = ", ".join(f"{k}: {v}" for k, v in wander.items())
     got, stderr = identified(
         tmp_path,
         f"vehicle: {{preset: px4-rover-ackermann, estimate: {{{est}}}}}\nsitl: {{seed: 3}}\n",
     )
-    # THEN the velocity's within 30% and the heading's within 50% (some 25 s of straight runs
-    # hold a few correlation times, and the heading bias takes the wander's mean over them:
-    # seeds 3-5 gave -42% to +3% and -21% to +18%), and no velocity bias taken from it. (The
-    # times are rough from runs this short: 0.8-1.6 s and 0.5-12.6 s over those seeds.)
-    assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.5)
-    assert got["velocity_wander_rad"] == pytest.approx(wander["velocity_wander_rad"], rel=0.3)
+    # THEN each within what 126 s of circle can tell (seeds 1-6 read 0.048-0.073 rad over
+    # 5.0-14.2 s, and 0.12-0.19 rad over 1.8-15.9 s): the plan without its circle read
+    # 0.8-1.6 s for a 3 s heading wander
+    assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.35)
+    assert got["heading_wander_s"] == pytest.approx(wander["heading_wander_s"], rel=0.5)
+    assert got["velocity_wander_rad"] == pytest.approx(wander["velocity_wander_rad"], rel=0.35)
+    assert 2.0 <= got["velocity_wander_s"] <= 8.0
     assert got["velocity_bias_rad"] == 0.0 and "a wander, not a bias" in stderr
 
 

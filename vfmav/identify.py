@@ -8,11 +8,13 @@ vehicle is given a fixed plan of small steps, one setpoint per pose as the servi
 * ``speed_top`` (more than most autopilots allow): the top speed the autopilot lets it reach;
 * ``turn_speed``, then a turn asking ``turn_rate`` at that speed and at ``speed_high``: the
   least turn radius of a car and the lateral-acceleration bound;
+* after the top speed, four laps of a gentle circle at ``speed_low``
+  (``circle_rate``): the one long steady leg, for the estimate's slow wander;
 * a stop, and ``turn_rate`` asked at standstill: the steering kind (a vehicle that turns
   where it stands is skid-steered, one that does not has steered wheels).
 
-With the default steps it drives about 130 m ahead and 25 m to the right of where it starts
-(measured on the built-in model of ArduPilot's car-like rover): give it 140 m by 30 m of
+With the default steps it drives about 130 m ahead and 42 m to the right of where it starts
+(measured on the built-in model of ArduPilot's car-like rover): give it 140 m by 45 m of
 clear ground. The telemetry is asked at ``--rate`` and, where the autopilot denies that, at
 the highest rate below it that it accepts (said, and written in the result).
 From the telemetry (LOCAL_POSITION_NED and ATTITUDE, autopilot time) it fits, by least
@@ -28,8 +30,8 @@ squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent
   heading bias = mean of (heading - course over ground) while driving straight, plus the
   velocity bias (so that both are against the track, as the model takes them); noise
   from second differences of heading, position and velocity on the straight legs; the slow
-  wander of heading and velocity direction against each sample's local track (the variance
-  beyond that noise, and the correlation time at 1 s): see :func:`wander`.
+  wander of heading and velocity direction against each sample's local track, on every
+  steady leg, the circle above all: see :func:`wander`.
 
 A dead time includes everything between the setpoint leaving and the vehicle answering (link,
 autopilot loop, actuator), which is what guidance has to lead. Anything that goes wrong (the
@@ -83,6 +85,12 @@ class Plan:
     that what comes back is the bound (turn radius, lateral acceleration, pivot rate)."""
     speed_top_m_s: float = 8.0
     """Asked on the last straight: the speed the autopilot lets the vehicle reach."""
+    circle_rate_rad_s: float = 0.2
+    """The circle's yaw rate, at ``speed_low``: a gentle turn (10 m radius at 2 m/s)."""
+    circle_laps: int = 4
+    """Whole laps, so that the plan goes on from where and as the circle began: the one long
+    steady leg, on which the estimate's slow wander is measured (straights long enough for
+    correlation times of many seconds would need hundreds of metres)."""
 
     @property
     def named_legs(self) -> tuple[tuple[str, float, float, float], ...]:
@@ -96,6 +104,12 @@ class Plan:
             ("yaw-left", 6.0, v2, -w),
             ("straight", 4.0, v2, 0.0),
             ("top-speed", 8.0, self.speed_top_m_s, 0.0),
+            (
+                "circle",
+                self.circle_laps * 2.0 * math.pi / self.circle_rate_rad_s,
+                v1,
+                self.circle_rate_rad_s,
+            ),
             ("slow", 5.0, self.turn_speed_m_s, 0.0),
             ("tight-turn", 4.0, self.turn_speed_m_s, big),
             ("fast-turn", 4.0, v2, big),
@@ -530,23 +544,24 @@ def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Est
     hdg_bias = bias + vel_bias  # against the track, as the model's heading bias is
     hdg_noise, pos_noise = noise("heading"), 0.5 * (noise("x") + noise("y"))
     vel_noise = 0.5 * (noise("vx") + noise("vy"))
-    track, chord = _local_track(a, runs)
-    speed = np.maximum(ground, min_speed_m_s)
-    chord_var = 2.0 * pos_noise**2 / np.maximum(chord, 1e-6) ** 2
-    vel_dir = np.arctan2(a["vy"], a["vx"])
+    steady = (
+        (np.abs(a["cmd_yaw_rate"]) <= STEADY_YAW_RATE_RAD_S)
+        & (ground >= min_speed_m_s)
+        & (since >= SETTLE_S)
+    )
+    steady_runs = _runs(steady)
+    track, _ = _local_track(a, steady_runs)
     still = Estimate()
     h_wander, h_time = wander(
         a["t"],
-        runs,
-        a["heading"] - track - hdg_bias,
-        hdg_noise**2 + chord_var,
+        steady_runs,
+        np.angle(np.exp(1j * (a["heading"] - track))),
         still.heading_wander_s,
     )
     v_wander, v_time = wander(
         a["t"],
-        runs,
-        vel_dir - track - vel_bias,
-        (vel_noise / speed) ** 2 + chord_var,
+        steady_runs,
+        np.angle(np.exp(1j * (np.arctan2(a["vy"], a["vx"]) - track))),
         still.velocity_wander_s,
     )
     return Estimate(
@@ -629,16 +644,23 @@ def velocity_coupling(
 
 TRACK_HALF_S = 0.5
 """The local track's direction at a sample: the chord between the positions this long before
-and after it (within its straight run)."""
-WANDER_LAG_S = 1.0
-"""The lag at which a wander's correlation time is read (exp(-lag / time))."""
+and after it (within its steady run)."""
+STEADY_YAW_RATE_RAD_S = 0.5
+"""Runs asking at most this yaw rate (the straights, the yaw steps, the circle) are steady
+enough for the wander: in the tight turns a car meets its bounds."""
+WANDER_LAGS_S = (0.2, 0.4, 0.6, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0)
+"""The lags at which the wanders' autocovariance is fitted. None at 0 (the white noise's) or at
+the chord's length, 2 :data:`TRACK_HALF_S` (where two chords share an end point and its
+noise)."""
+WANDER_TIMES_S = tuple(float(x) for x in np.geomspace(0.2, 200.0, 61))
+"""The correlation times the wanders' fit tries (up to the longest run's length)."""
 
 
 def _local_track(
     a: dict[str, FloatArray], runs: Sequence[npt.NDArray[np.intp]]
 ) -> tuple[FloatArray, FloatArray]:
-    """Each straight sample's track direction and chord length (NaN outside the runs, and
-    where the chord would leave its run)."""
+    """Each run sample's track direction and chord length (NaN outside the runs, and where the
+    chord would leave its run)."""
     t = a["t"]
     n = max(1, round(TRACK_HALF_S / float(np.median(np.diff(t))))) if len(t) > 1 else 1
     track = np.full(len(t), np.nan)
@@ -653,44 +675,60 @@ def _local_track(
     return track, chord
 
 
+def mean_removed_covariance(n: int, k: int, a: float) -> float:
+    """The expected autocovariance at a lag of ``k`` samples of a unit first-order
+    Gauss-Markov process (one-step correlation ``a``) seen for ``n`` samples, once the mean of
+    those ``n`` is taken out (which takes away the part slower than the window)."""
+    i = np.arange(n)
+    # each sample's covariance with the window's mean
+    g = ((1.0 - a ** (i + 1)) + (a - a ** (n - i))) / (1.0 - a) / n
+    return float(a**k - g[: n - k].mean() - g[k:].mean() + g.mean())
+
+
 def wander(
     t: FloatArray,
     runs: Sequence[npt.NDArray[np.intp]],
     error: FloatArray,
-    white_var: FloatArray,
     default_s: float,
 ) -> tuple[float, float]:
-    """(standard deviation rad, correlation time s) of a slow error against the track: its
-    variance over the straight runs less what white noise and the chord's position noise
-    explain (``white_var``, per sample), and the time from its correlation at
-    :data:`WANDER_LAG_S` within a run (a correlation of 0.99 or more reads 100 lags, one of
-    0.05 or less a third of a lag). No variance beyond the noise: (0, ``default_s``)."""
-    e = np.angle(np.exp(1j * error))  # wrapped; NaN off the runs' chords
-    ok = np.isfinite(e)
-    if ok.sum() < 20:
+    """(standard deviation, correlation time s) of a slow error against the track, from the
+    steady runs: each run's error less its own mean (which holds the bias, and a turn's
+    sideslip), its autocovariance at :data:`WANDER_LAGS_S` within the run, and the first-order
+    Gauss-Markov process whose expected autocovariance, after the same mean is taken out,
+    fits those best (weighted by the pairs at each lag; the times tried go up to the longest
+    run). The white noise and the chords' position noise add nothing at those lags. Nothing
+    beyond the noise: (0, ``default_s``)."""
+    dt = float(np.median(np.diff(t)))
+    rows: list[tuple[int, int, float, float]] = []  # (samples, lag, autocovariance, pairs)
+    for r in runs:
+        seg = error[r][np.isfinite(error[r])]
+        seg = seg - seg.mean() if len(seg) else seg
+        for lag_s in WANDER_LAGS_S:
+            k = round(lag_s / dt)
+            if k < 1 or 2 * k > len(seg):
+                continue
+            rows.append((len(seg), k, float(np.mean(seg[:-k] * seg[k:])), float(len(seg) - k)))
+    if len(rows) < 3:
         return 0.0, default_s
-    var = float(np.mean(e[ok] ** 2) - np.mean(white_var[ok]))
+    cov = np.array([c for _, _, c, _ in rows])
+    pairs = np.array([p for _, _, _, p in rows])
+    longest = max(n for n, _, _, _ in rows) * dt
+    best = (math.inf, 0.0, default_s)
+    for tau in WANDER_TIMES_S:
+        if tau > longest:
+            break
+        a = math.exp(-dt / tau)
+        f = np.array([mean_removed_covariance(n, k, a) for n, k, _, _ in rows])
+        den = float(np.sum(pairs * f * f))
+        if den <= 0.0:
+            continue
+        var = float(np.sum(pairs * f * cov)) / den
+        cost = float(np.sum(pairs * (cov - var * f) ** 2))
+        if cost < best[0]:
+            best = (cost, var, tau)
+    _, var, time_s = best
     if var <= 0.0:
         return 0.0, default_s
-    dt = float(np.median(np.diff(t)))
-    k = max(1, round(WANDER_LAG_S / dt))
-    num, pairs = 0.0, 0
-    for r in runs:
-        er = e[r]
-        if len(er) <= k:
-            continue
-        prod = er[:-k] * er[k:]
-        good = np.isfinite(prod)
-        num += float(np.sum(prod[good]))
-        pairs += int(good.sum())
-    rho = num / pairs / var if pairs else 0.0
-    lag = k * dt
-    if rho >= 0.99:
-        time_s = 100.0 * lag
-    elif rho <= 0.05:
-        time_s = lag / 3.0
-    else:
-        time_s = -lag / math.log(rho)
     return math.sqrt(var), time_s
 
 
