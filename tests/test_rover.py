@@ -160,6 +160,21 @@ def straight_runs(directions_deg: list[float], bias_deg: list[float]) -> tuple[A
     return {k: np.asarray(v) for k, v in a.items()}, runs
 
 
+def test_noise_is_read_on_the_samples_own_times_not_by_index() -> None:
+    # GIVEN a position at 3 m/s with 1 mm of white noise, streamed as ArduPilot streams 40 Hz
+    # from its 50 Hz loop (20, 20, 20, 40 ms) and as PX4 streams 50 Hz (16, 24 ms)
+    rng = np.random.default_rng(4)
+    for pattern in ([0.02, 0.02, 0.02, 0.04], [0.016, 0.024]):
+        t = np.concatenate(([0.0], np.cumsum(np.tile(pattern, 400))))
+        x = 3.0 * t + 0.001 * rng.standard_normal(len(t))
+        got = identify_mod._white_noise_std(identify_mod._line_residuals(t, x))
+        # THEN 1 mm, where by index the speed times the jitter reads as centimetres
+        assert got == pytest.approx(0.001, rel=0.15)
+        by_index = identify_mod._white_noise_std((x[2:] - 2 * x[1:-1] + x[:-2]) / np.sqrt(6.0))
+        assert by_index > 0.005
+        assert identify_mod.sample_interval_s(t) == pytest.approx(np.mean(pattern))
+
+
 def test_identify_takes_a_velocity_bias_the_runs_agree_on_and_not_a_wander(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
@@ -193,21 +208,46 @@ def gauss_markov_runs(
     return np.arange(len(error)) * dt, runs, error
 
 
-def test_wander_fit_recovers_a_correlation_time_longer_than_each_run() -> None:
-    # GIVEN a 10 s wander seen in forty runs of 20 s, each taken less its own mean (which
-    # takes away most of what is slower than the run)
+PLAN_RUNS_S = [123.0, 6.0, 5.0, 4.0, 4.0, 3.0, 2.0]
+"""The steady runs identify's plan gives the wander fit (the circle, then the straights and the
+yaw steps), less each one's settling and chord ends."""
+
+
+@pytest.mark.parametrize("tau_s", [12.0, 4.0])
+def test_wander_fit_reads_the_correlation_time_from_runs_as_long_as_the_plan_s(
+    tau_s: float,
+) -> None:
+    # GIVEN forty draws of a wander seen in runs as long as the plan's, each taken less its own
+    # mean (which takes away much of what is slower than the run)
+    got = np.array(
+        [
+            identify_mod.wander(*gauss_markov_runs(tau_s, PLAN_RUNS_S, seed=s), 3.0)
+            for s in range(40)
+        ]
+    )
+    # THEN the fit, which expects the means taken out, reads both within 25% at the median
+    # (a single run does not: the 10-90% range of the 12 s wander's reads is about 5-30 s)
+    assert float(np.median(got[:, 1])) == pytest.approx(tau_s, rel=0.25)
+    assert float(np.median(got[:, 0])) == pytest.approx(1.0, rel=0.1)
+
+
+def test_wander_fit_takes_out_each_run_s_mean_as_it_expects_and_not_white_noise() -> None:
+    # GIVEN a 10 s wander seen in forty runs of 20 s, each less its own mean
     t, runs, error = gauss_markov_runs(10.0, [20.0] * 40)
     sd, tau = identify_mod.wander(t, runs, error, default_s=3.0)
-    # THEN the fit, which expects the mean taken out, reads it within 25%
+    # THEN it is read within 25%
     assert tau == pytest.approx(10.0, rel=0.25) and sd == pytest.approx(1.0, rel=0.15)
-    # where the plain correlation of the mean-removed runs at 1 s reads it as some 3 s
+    # where the plain correlation at 1 s of those runs reads some 3 s: an estimator that
+    # forgot the means it took out would fail above
     k = 25
     segs = [error[r] - error[r].mean() for r in runs]
-    rho = sum(float(np.sum(s[:-k] * s[k:])) for s in segs) / sum(float(np.sum(s * s)) for s in segs)
+    rho = sum(float(np.sum(x[:-k] * x[k:])) for x in segs) / sum(float(np.sum(x * x)) for x in segs)
     assert -1.0 / np.log(rho) < 5.0
-    # and white noise, which the fit's lags leave out, does not move it
+    # and white noise, which the fit's lags leave out, does not move it, nor alone make one
     noisy = error + 0.5 * np.random.default_rng(2).standard_normal(len(error))
     assert identify_mod.wander(t, runs, noisy, 3.0)[1] == pytest.approx(tau, rel=0.2)
+    white = 0.5 * np.random.default_rng(3).standard_normal(len(t))
+    assert identify_mod.wander(t, runs, white, 3.0)[0] < 0.05
 
 
 def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
@@ -227,13 +267,13 @@ def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
         tmp_path,
         f"vehicle: {{preset: px4-rover-ackermann, estimate: {{{est}}}}}\nsitl: {{seed: 3}}\n",
     )
-    # THEN each within what 126 s of circle can tell (seeds 1-6 read 0.048-0.073 rad over
-    # 5.0-14.2 s, and 0.12-0.19 rad over 1.8-15.9 s): the plan without its circle read
-    # 0.8-1.6 s for a 3 s heading wander
-    assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.35)
-    assert got["heading_wander_s"] == pytest.approx(wander["heading_wander_s"], rel=0.5)
-    assert got["velocity_wander_rad"] == pytest.approx(wander["velocity_wander_rad"], rel=0.35)
-    assert 2.0 <= got["velocity_wander_s"] <= 8.0
+    # THEN each within what one run of the plan can tell (seeds 1-10 read 0.048-0.081 rad
+    # over 5.0-22 s, and 0.12-0.20 rad over 1.8-14 s), and the heading's time far from the
+    # 0.8-1.6 s the plan without its circle read for a 3 s wander
+    assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.4)
+    assert 4.0 <= got["heading_wander_s"] <= 60.0
+    assert got["velocity_wander_rad"] == pytest.approx(wander["velocity_wander_rad"], rel=0.4)
+    assert 1.5 <= got["velocity_wander_s"] <= 16.0
     assert got["velocity_bias_rad"] == 0.0 and "a wander, not a bias" in stderr
 
 

@@ -8,13 +8,13 @@ vehicle is given a fixed plan of small steps, one setpoint per pose as the servi
 * ``speed_top`` (more than most autopilots allow): the top speed the autopilot lets it reach;
 * ``turn_speed``, then a turn asking ``turn_rate`` at that speed and at ``speed_high``: the
   least turn radius of a car and the lateral-acceleration bound;
-* after the top speed, four laps of a gentle circle at ``speed_low``
+* after the top speed, down to ``speed_low`` on a straight, and four laps of a gentle circle
   (``circle_rate``): the one long steady leg, for the estimate's slow wander;
 * a stop, and ``turn_rate`` asked at standstill: the steering kind (a vehicle that turns
   where it stands is skid-steered, one that does not has steered wheels).
 
-With the default steps it drives about 130 m ahead and 42 m to the right of where it starts
-(measured on the built-in model of ArduPilot's car-like rover): give it 140 m by 45 m of
+With the default steps it drives about 140 m ahead and 42 m to the right of where it starts
+(measured on the built-in model of ArduPilot's car-like rover): give it 150 m by 45 m of
 clear ground. The telemetry is asked at ``--rate`` and, where the autopilot denies that, at
 the highest rate below it that it accepts (said, and written in the result).
 From the telemetry (LOCAL_POSITION_NED and ATTITUDE, autopilot time) it fits, by least
@@ -29,7 +29,8 @@ squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent
   less the direction of the chord the reported positions draw (weighted by the run's length);
   heading bias = mean of (heading - course over ground) while driving straight, plus the
   velocity bias (so that both are against the track, as the model takes them); noise
-  from second differences of heading, position and velocity on the straight legs; the slow
+  from each sample of heading, position and velocity on the straight legs less the line
+  through its neighbours on their own times (the streams come at uneven intervals); the slow
   wander of heading and velocity direction against each sample's local track, on every
   steady leg, the circle above all: see :func:`wander`.
 
@@ -88,9 +89,11 @@ class Plan:
     circle_rate_rad_s: float = 0.2
     """The circle's yaw rate, at ``speed_low``: a gentle turn (10 m radius at 2 m/s)."""
     circle_laps: int = 4
-    """Whole laps, so that the plan goes on from where and as the circle began: the one long
-    steady leg, on which the estimate's slow wander is measured (straights long enough for
-    correlation times of many seconds would need hundreds of metres)."""
+    """Laps asked, at ``circle_rate``: the one long steady leg, on which the estimate's slow
+    wander is measured (straights long enough for correlation times of many seconds would
+    need hundreds of metres). A vehicle that turns slower than asked leaves the circle on
+    another heading (the built-in model of PX4's SIH rover half a lap short), so the ground
+    the plan needs is the one measured on the built-in models."""
 
     @property
     def named_legs(self) -> tuple[tuple[str, float, float, float], ...]:
@@ -104,6 +107,8 @@ class Plan:
             ("yaw-left", 6.0, v2, -w),
             ("straight", 4.0, v2, 0.0),
             ("top-speed", 8.0, self.speed_top_m_s, 0.0),
+            # down to the circle's speed on a straight: the braking is the coupling's too
+            ("speed-down", 5.0, v1, 0.0),
             (
                 "circle",
                 self.circle_laps * 2.0 * math.pi / self.circle_rate_rad_s,
@@ -493,17 +498,36 @@ def fit_yaw(
     return params(best), math.sqrt(cost(best))
 
 
-def _second_differences(x: FloatArray) -> FloatArray:
-    return np.asarray(x[2:] - 2.0 * x[1:-1] + x[:-2], dtype=float)
+def _line_residuals(t: FloatArray, x: FloatArray) -> FloatArray:
+    """Each inner sample less the line through its two neighbours, on their own times, scaled
+    to the white noise's standard deviation (a sample's residual holds its noise and its
+    neighbours' in the weights of the line). Autopilots stream at uneven intervals (ArduPilot
+    at 40 Hz from a 50 Hz loop: 20, 20, 20, 40 ms; PX4 at 50 Hz: 16, 24 ms), so differences
+    taken by index would read the motion's speed times the jitter as noise."""
+    span = t[2:] - t[:-2]
+    w_before = (t[2:] - t[1:-1]) / span
+    w_after = 1.0 - w_before
+    line = w_before * x[:-2] + w_after * x[2:]
+    return np.asarray((x[1:-1] - line) / np.sqrt(1.0 + w_before**2 + w_after**2), dtype=float)
 
 
-def _white_noise_std(d2: FloatArray) -> float:
-    """The standard deviation of white noise on a smooth signal, from its second
-    differences (which hold 6 sigma^2), robustly (median absolute deviation)."""
-    if len(d2) < 5:
+def _white_noise_std(residuals: FloatArray) -> float:
+    """The standard deviation of white noise on a smooth signal, from its line residuals
+    (:func:`_line_residuals`), robustly (median absolute deviation)."""
+    if len(residuals) < 5:
         return 0.0
-    mad = float(np.median(np.abs(d2 - np.median(d2))))
-    return 1.4826 * mad / math.sqrt(6.0)
+    mad = float(np.median(np.abs(residuals - np.median(residuals))))
+    return 1.4826 * mad
+
+
+def sample_interval_s(t: FloatArray) -> float:
+    """The telemetry's mean interval (s), gaps of three intervals and more left out: a stream at
+    40 Hz from a 50 Hz loop comes at 20 and 40 ms, whose median (20 ms) is not its rate."""
+    d = np.diff(t)
+    if len(d) == 0:
+        return 0.0
+    kept = d[d < 3.0 * float(np.median(d))]
+    return float(np.mean(kept)) if len(kept) else float(np.median(d))
 
 
 def _since_change(a: dict[str, FloatArray], *keys: str) -> FloatArray:
@@ -522,8 +546,8 @@ def _runs(mask: npt.NDArray[np.bool_], min_len: int = 10) -> list[npt.NDArray[np
 
 
 def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Estimate:
-    """Biases, white noise and slow wander of the estimate, from the straight legs away from
-    setpoint changes."""
+    """Biases and white noise of the estimate from the straight legs, and its slow wander from
+    every steady leg (the circle's above all), each away from setpoint changes."""
     since = _since_change(a, "cmd_speed", "cmd_yaw_rate")
     ground = np.hypot(a["vx"], a["vy"])
     straight = (np.abs(a["cmd_yaw_rate"]) < 1e-9) & (ground >= min_speed_m_s) & (since >= SETTLE_S)
@@ -535,7 +559,7 @@ def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Est
 
     def noise(key: str) -> float:
         parts = [
-            _second_differences(np.unwrap(a[key][r]) if key == "heading" else a[key][r])
+            _line_residuals(a["t"][r], np.unwrap(a[key][r]) if key == "heading" else a[key][r])
             for r in runs
         ]
         return _white_noise_std(np.concatenate(parts))
@@ -662,7 +686,7 @@ def _local_track(
     """Each run sample's track direction and chord length (NaN outside the runs, and where the
     chord would leave its run)."""
     t = a["t"]
-    n = max(1, round(TRACK_HALF_S / float(np.median(np.diff(t))))) if len(t) > 1 else 1
+    n = max(1, round(TRACK_HALF_S / sample_interval_s(t))) if len(t) > 1 else 1
     track = np.full(len(t), np.nan)
     chord = np.full(len(t), np.nan)
     for r in runs:
@@ -696,9 +720,10 @@ def wander(
     sideslip), its autocovariance at :data:`WANDER_LAGS_S` within the run, and the first-order
     Gauss-Markov process whose expected autocovariance, after the same mean is taken out,
     fits those best (weighted by the pairs at each lag; the times tried go up to the longest
-    run). The white noise and the chords' position noise add nothing at those lags. Nothing
+    run). The white noise and the chords' position noise add next to nothing at those lags
+    (white noise of variance s^2 adds -s^2 / n once a run's mean of n is taken out). Nothing
     beyond the noise: (0, ``default_s``)."""
-    dt = float(np.median(np.diff(t)))
+    dt = sample_interval_s(t)
     rows: list[tuple[int, int, float, float]] = []  # (samples, lag, autocovariance, pairs)
     for r in runs:
         seg = error[r][np.isfinite(error[r])]

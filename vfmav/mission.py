@@ -234,6 +234,9 @@ PRESETS["px4-rover-ackermann"] = {
     "estimate": {
         "heading_bias_rad": -0.0341,
         "heading_noise_rad": 0.000136,
+        # read by index on PX4's uneven stream (16, 24 ms), so the speed times that jitter:
+        # on the samples' own times identify now reads 0.15 mm (kept, so that the figures
+        # flown with this preset hold)
         "position_noise_m": 0.0060,
         "velocity_noise_m_s": 0.0050,
     },
