@@ -695,7 +695,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     log.info(
         "identify: %.0f s of steps (speed %g -> %g -> %g m/s, yaw rate +-%g rad/s, turns "
         "and a pivot asking %g rad/s) once the vehicle is armed in GUIDED; with the default "
-        "steps it needs about 150 m of clear ground ahead and 45 m to the right",
+        "steps it needs about 140 m of clear ground ahead and 40 m to the right",
         plan.duration_s,
         args.speed_low,
         args.speed_high,

@@ -8,13 +8,13 @@ vehicle is given a fixed plan of small steps, one setpoint per pose as the servi
 * ``speed_top`` (more than most autopilots allow): the top speed the autopilot lets it reach;
 * ``turn_speed``, then a turn asking ``turn_rate`` at that speed and at ``speed_high``: the
   least turn radius of a car and the lateral-acceleration bound;
-* after the top speed, down to ``speed_low`` on a straight, and four laps of a gentle circle
-  (``circle_rate``): the one long steady leg, for the estimate's slow wander;
 * a stop, and ``turn_rate`` asked at standstill: the steering kind (a vehicle that turns
-  where it stands is skid-steered, one that does not has steered wheels).
+  where it stands is skid-steered, one that does not has steered wheels);
+* last, from rest, four laps of a gentle circle at ``speed_low`` (``circle_rate``): the one
+  long steady leg, for the estimate's slow wander.
 
-With the default steps it drives about 140 m ahead and 42 m to the right of where it starts
-(measured on the built-in model of ArduPilot's car-like rover): give it 150 m by 45 m of
+With the default steps it drives about 135 m ahead and 36 m to the right of where it starts
+(measured on the built-in model of ArduPilot's car-like rover): give it 140 m by 40 m of
 clear ground. The telemetry is asked at ``--rate`` and, where the autopilot denies that, at
 the highest rate below it that it accepts (said, and written in the result).
 From the telemetry (LOCAL_POSITION_NED and ATTITUDE, autopilot time) it fits, by least
@@ -107,20 +107,21 @@ class Plan:
             ("yaw-left", 6.0, v2, -w),
             ("straight", 4.0, v2, 0.0),
             ("top-speed", 8.0, self.speed_top_m_s, 0.0),
-            # down to the circle's speed on a straight: the braking is the coupling's too
-            ("speed-down", 5.0, v1, 0.0),
+            ("slow", 5.0, self.turn_speed_m_s, 0.0),
+            ("tight-turn", 4.0, self.turn_speed_m_s, big),
+            ("fast-turn", 4.0, v2, big),
+            ("stop", 5.0, 0.0, 0.0),
+            ("pivot", 4.0, 0.0, big),
+            # last, so that every leg before it meets the vehicle as it did without it; from
+            # rest, turning (a straight speed-up would add its acceleration's velocity error
+            # to the velocity bias's runs)
             (
                 "circle",
                 self.circle_laps * 2.0 * math.pi / self.circle_rate_rad_s,
                 v1,
                 self.circle_rate_rad_s,
             ),
-            ("slow", 5.0, self.turn_speed_m_s, 0.0),
-            ("tight-turn", 4.0, self.turn_speed_m_s, big),
-            ("fast-turn", 4.0, v2, big),
-            ("stop", 5.0, 0.0, 0.0),
-            ("pivot", 4.0, 0.0, big),
-            ("end", 2.0, 0.0, 0.0),
+            ("end", 4.0, 0.0, 0.0),
         )
 
     @property
