@@ -89,11 +89,9 @@ class Plan:
     circle_rate_rad_s: float = 0.2
     """The circle's yaw rate, at ``speed_low``: a gentle turn (10 m radius at 2 m/s)."""
     circle_laps: int = 4
-    """Laps asked, at ``circle_rate``: the one long steady leg, on which the estimate's slow
-    wander is measured (straights long enough for correlation times of many seconds would
-    need hundreds of metres). A vehicle that turns slower than asked leaves the circle on
-    another heading (the built-in model of PX4's SIH rover half a lap short), so the ground
-    the plan needs is the one measured on the built-in models."""
+    """Laps asked, at ``circle_rate``, last in the plan: the one long steady leg, on which the
+    estimate's slow wander is measured (straights long enough for correlation times of many
+    seconds would need hundreds of metres)."""
 
     @property
     def named_legs(self) -> tuple[tuple[str, float, float, float], ...]:
