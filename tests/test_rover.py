@@ -209,8 +209,8 @@ def gauss_markov_runs(
 
 
 PLAN_RUNS_S = [123.0, 6.0, 5.0, 4.0, 4.0, 3.0, 2.0]
-"""The steady runs identify's plan gives the wander fit (the circle, then the straights and the
-yaw steps), less each one's settling and chord ends."""
+"""The steady runs identify's plan gives the wander fit (the circle, the straights and the yaw
+steps), less each one's settling and chord ends."""
 
 
 @pytest.mark.parametrize("tau_s", [12.0, 4.0])
