@@ -665,13 +665,19 @@ def fly_model_obstacles(v: Vehicle, name: str, method: str, out: Path) -> Row:
     return filled(row, r, name, csv_path)
 
 
+MODEL_SEEDS = tuple(range(1, 9))
+"""The seeds of the built-in SITL's noise and wander the identified model is flown at: one
+draw of a wander of degrees (PX4's) moves the peak by tens of percent, so the model's row is
+each figure's median over these runs, and its note their range."""
+
+
 def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     """The vehicle block ``vfmav identify`` measured on this autopilot, flown on the same
-    mission in the built-in SITL (lockstep demo): how well the identified model predicts
-    the real run. The mission's own speed limit stays where it is lower (the service plans
-    with the lower of the two, as it did live)."""
+    mission in the built-in SITL (lockstep demo) at each of :data:`MODEL_SEEDS`: how well the
+    identified model predicts the real run. The mission's own speed limit stays where it is
+    lower (the service plans with the lower of the two, as it did live)."""
     found = out_root / v.key / "identify_identify" / "identified.json"
-    row = Row(v.key, name, "built-in SITL, identified model")
+    row = Row(v.key, name, f"built-in SITL, identified model (median of {len(MODEL_SEEDS)} seeds)")
     if not found.exists():
         row.note = "no identify result to fly"
         return row
@@ -690,22 +696,49 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     out.mkdir(parents=True, exist_ok=True)
     copy = out / f"{name}.yaml"
     copy.write_text(yaml.safe_dump(data, sort_keys=False))
-    cmd = [
-        sys.executable, "-m", "vfmav.cli", "demo", str(copy), "--lockstep",
-        "--out", str(out), "--json",
-    ]  # fmt: skip
     t0 = time.monotonic()
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    seeds: list[Row] = []
+    for seed in MODEL_SEEDS:
+        here = out / f"seed_{seed}"
+        cmd = [
+            sys.executable, "-m", "vfmav.cli", "demo", str(copy), "--lockstep",
+            "--out", str(here), "--json", "--set", f"sitl.seed={seed}",
+        ]  # fmt: skip
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+        here.mkdir(parents=True, exist_ok=True)
+        (here / "vfmav.log").write_text(r.stderr)
+        row.exit_status = str(r.returncode)
+        if not r.stdout.strip():
+            return filled(row, r, name, here)  # its last error line is the note
+        csv_path = step_csv(here, name)
+        if csv_path is None:
+            row.note = f"no per-step CSV in {here}"
+            return row
+        seeds.append(
+            filled(Row(v.key, name, row.method, exit_status=row.exit_status), r, name, csv_path)
+        )
     row.wall_s = time.monotonic() - t0
-    row.exit_status = str(r.returncode)
-    (out / "vfmav.log").write_text(r.stderr)
-    if not r.stdout.strip():
-        return filled(row, r, name, out)
-    csv_path = step_csv(out, name)
-    if csv_path is None:
-        row.note = f"no per-step CSV in {out}"
-        return row
-    return filled(row, r, name, csv_path)
+    return seed_median(row, seeds)
+
+
+def seed_median(row: Row, seeds: Sequence[Row]) -> Row:
+    """``row`` with each figure the median of the seeds' runs, their exit statuses (one, when
+    they agree), and the range of peak and RMS in its note."""
+    for name in (
+        "peak_m", "rms_m", "peak_10_m", "rms_10_m", "final_m", "settling_s", "mean_speed_m_s",
+        "saturated",
+    ):  # fmt: skip
+        got = [getattr(s, name) for s in seeds if getattr(s, name) is not None]
+        setattr(row, name, float(np.median(got)) if got else None)
+    row.exit_status = "/".join(sorted({s.exit_status for s in seeds}))
+    peaks = [s.peak_m for s in seeds if s.peak_m is not None]
+    rmss = [s.rms_m for s in seeds if s.rms_m is not None]
+    if peaks and rmss:
+        row.note = (
+            f"seeds {MODEL_SEEDS[0]}-{MODEL_SEEDS[-1]}: peak {min(peaks):.3f}-{max(peaks):.3f}, "
+            f"RMS {min(rmss):.3f}-{max(rmss):.3f} m"
+        )
+    return row
 
 
 def _mission_items(

@@ -37,7 +37,15 @@ from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
 from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
-from vfmav.model import Estimate, Unicycle, UnicycleState, Wander, lateral_error, measure
+from vfmav.model import (
+    NO_WANDER,
+    Estimate,
+    Unicycle,
+    UnicycleState,
+    Wander,
+    lateral_error,
+    measure,
+)
 from vfmav.world import Circle, World, obstacles_from
 
 log = logging.getLogger(__name__)
@@ -756,7 +764,7 @@ class Autopilot:
         if n.noisy and self._noise_at[0] != self.t_us:
             rng = np.random.default_rng((self.cfg.seed, self.t_us))
             self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
-        wander = (0.0, 0.0)
+        wander = NO_WANDER
         if n.wanders:
             if self._wander is None or self._wander[0] is not n:
                 self._wander = (n, Wander(n, self.cfg.seed))

@@ -152,7 +152,11 @@ def test_velocity_bias_turns_the_reported_velocity_not_the_track_or_the_heading(
 
 
 WANDER = Estimate(
-    heading_wander_rad=0.05, heading_wander_s=10.0, velocity_wander_rad=0.1, velocity_wander_s=3.0
+    heading_wander_rad=0.05,
+    heading_wander_s=10.0,
+    velocity_wander_rad=0.1,
+    velocity_wander_s=3.0,
+    velocity_wander_m_s=0.2,
 )
 
 
@@ -160,8 +164,8 @@ def test_wander_has_its_standard_deviations_and_correlation_times() -> None:
     w = Wander(WANDER, seed=4)
     dt = 0.04
     xs = np.array([w.at(t) for t in np.arange(0.0, 20000.0, dt)])
-    assert xs.std(axis=0) == pytest.approx([0.05, 0.1], rel=0.1)
-    for col, tau in ((0, 10.0), (1, 3.0)):
+    assert xs.std(axis=0) == pytest.approx([0.05, 0.1, 0.2, 0.2], rel=0.1)
+    for col, tau in ((0, 10.0), (1, 3.0), (2, 3.0), (3, 3.0)):
         d, k = xs[:, col] - xs[:, col].mean(), round(tau / dt)
         assert np.mean(d[:-k] * d[k:]) / d.var() == pytest.approx(math.exp(-1.0), abs=0.07)
 
@@ -178,10 +182,28 @@ def test_wander_reads_the_same_instant_the_same_however_often_sampled() -> None:
 
 def test_wander_turns_the_reported_heading_and_velocity_by_its_errors() -> None:
     s = UnicycleState(0.0, 0.0, 0.3, 4.0)
-    m = measure(s, Estimate(velocity_bias_rad=0.01), (), (0.02, -0.05))
+    m = measure(s, Estimate(velocity_bias_rad=0.01), (), (0.02, -0.05, 0.0, 0.0))
     assert m.heading_rad == pytest.approx(0.32)
     assert math.atan2(m.vy_m_s, m.vx_m_s) == pytest.approx(0.3 + 0.01 - 0.05)
     assert (m.x_m, m.y_m) == (0.0, 0.0)
+
+
+def test_the_velocitys_additive_wander_is_m_s_at_any_speed_at_rest_too() -> None:
+    # GIVEN a velocity error of 0.1 m/s north and -0.2 m/s east
+    at_rest = measure(UnicycleState(0.0, 0.0, 0.3, 0.0), Estimate(), (), (0.0, 0.0, 0.1, -0.2))
+    moving = measure(UnicycleState(0.0, 0.0, 0.0, 2.0), Estimate(), (), (0.0, 0.0, 0.1, -0.2))
+    # THEN the reported velocity is the truth plus that, whatever the speed
+    assert (at_rest.vx_m_s, at_rest.vy_m_s) == pytest.approx((0.1, -0.2))
+    assert (moving.vx_m_s, moving.vy_m_s) == pytest.approx((2.1, -0.2))
+    assert moving.heading_rad == 0.0  # the heading is not the velocity's
+
+
+def test_adding_the_additive_wander_moves_none_of_the_other_draws() -> None:
+    angles_only = dataclasses.replace(WANDER, velocity_wander_m_s=0.0)
+    with_both, without = Wander(WANDER, seed=3), Wander(angles_only, seed=3)
+    for t in np.arange(0.0, 30.0, 0.5):
+        a, b = with_both.at(t), without.at(t)
+        assert a[:2] == b[:2] and b[2:] == (0.0, 0.0) and a[2:] != (0.0, 0.0)
 
 
 def test_acceleration_through_the_heading_bias_turns_the_velocity_and_fusion_takes_it_out() -> None:
@@ -194,7 +216,7 @@ def test_acceleration_through_the_heading_bias_turns_the_velocity_and_fusion_tak
         e = lateral_error(est, e, 0.0, dt)
     assert e == pytest.approx(0.03 * math.exp(-1.0), rel=1e-3)
     s = UnicycleState(0.0, 0.0, 0.0, 4.0)  # heading north: the error points east
-    m = measure(s, est, (), (0.0, 0.0), 0.03)
+    m = measure(s, est, (), (0.0, 0.0, 0.0, 0.0), 0.03)
     assert (m.vx_m_s, m.vy_m_s) == pytest.approx((4.0, 0.03))
     assert lateral_error(Estimate(heading_bias_rad=0.02), 0.5, 1.0, 1.0) == 0.0  # none
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import time
 from pathlib import Path
@@ -131,6 +132,8 @@ def test_identify_recovers_every_preset_parameter_within_20_percent(tmp_path: Pa
             assert got[name] == pytest.approx(value, abs=0.0015), name
         elif name.endswith("_wander_rad"):  # none in the preset: what is left is under 0.3 deg
             assert value == 0.0 and got[name] < np.radians(0.3), name
+        elif name.endswith("_wander_m_s"):  # nor here: under a third of the white 0.03 m/s
+            assert value == 0.0 and got[name] < 0.01, name
         elif not name.endswith("_wander_s"):  # (the time of a wander of 0 is no figure)
             assert got[name] == pytest.approx(value, rel=0.2), name
     # THEN its steering too: a car (no turn at standstill), its least radius, its lateral
@@ -231,6 +234,49 @@ def test_wander_fit_reads_the_correlation_time_from_runs_as_long_as_the_plan_s(
     assert float(np.median(got[:, 0])) == pytest.approx(1.0, rel=0.1)
 
 
+def test_mean_removed_covariance_is_exact_for_a_wander_seen_across_a_turning_track() -> None:
+    # GIVEN a unit north-east Gauss-Markov error seen across a track turning w a sample
+    n, a, w = 40, 0.9, 0.05
+    i = np.arange(n)
+    lag = np.abs(i[:, None] - i[None, :])
+    cov = a**lag * np.cos(w * (i[:, None] - i[None, :]))  # cross-track: |a|^k cos(w k)
+    centre = np.eye(n) - np.full((n, n), 1.0 / n)
+    removed = centre @ cov @ centre  # less the window's mean
+    for k in (0, 1, 5, 17):
+        exact = float(np.mean(np.diagonal(removed, offset=k)))
+        # THEN the complex one-step correlation gives it, and the real one does not
+        assert identify_mod.mean_removed_covariance(n, k, a * np.exp(1j * w)) == pytest.approx(
+            exact, abs=1e-12
+        )
+    assert abs(identify_mod.mean_removed_covariance(n, 17, a) - exact) > 0.01
+
+
+def test_wander_fit_reads_a_north_east_error_across_a_turning_track_at_its_own_time() -> None:
+    # GIVEN a 3 s wander of the velocity in north and east, seen across tracks that turn at
+    # 0.5 rad/s in a hundred runs of 20 s, each less its own mean
+    dt, tau, per_run = 0.02, 3.0, 1000
+    a = math.exp(-dt / tau)
+    rng = np.random.default_rng(6)
+    across, track, runs = [], [], []
+    for r in range(100):
+        e = np.empty((per_run, 2))
+        e[0] = rng.standard_normal(2)
+        for j in range(1, per_run):
+            e[j] = a * e[j - 1] + math.sqrt(1.0 - a * a) * rng.standard_normal(2)
+        course = rng.uniform(-math.pi, math.pi) + 0.5 * dt * np.arange(per_run)
+        across.append(-e[:, 0] * np.sin(course) + e[:, 1] * np.cos(course))
+        track.append(course)
+        runs.append(np.arange(r * per_run, (r + 1) * per_run))
+    t = np.arange(100 * per_run) * dt
+    error, course_all = np.concatenate(across), np.angle(np.exp(1j * np.concatenate(track)))
+    sd, seen_tau = identify_mod.wander(t, runs, error, 3.0, course_all)
+    # THEN the fit that knows the track turns reads it within 20%, where one that does not
+    # reads it short (the error turning away looks like it forgetting). Over seeds 0-19 the
+    # first read 2.5-3.6 s, the second 1.4-1.8 s; this seed is the first's lowest
+    assert seen_tau == pytest.approx(tau, rel=0.2) and sd == pytest.approx(1.0, rel=0.15)
+    assert identify_mod.wander(t, runs, error, 3.0)[1] < 0.7 * tau
+
+
 def test_wander_fit_takes_out_each_run_s_mean_as_it_expects_and_not_white_noise() -> None:
     # GIVEN a 10 s wander seen in forty runs of 20 s, each less its own mean
     t, runs, error = gauss_markov_runs(10.0, [20.0] * 40)
@@ -253,28 +299,28 @@ def test_wander_fit_takes_out_each_run_s_mean_as_it_expects_and_not_white_noise(
 def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
     tmp_path: Path,
 ) -> None:
-    # GIVEN PX4's SIH rover's estimate with a wander of the size and times the law's real
-    # runs show: the heading some 4 degrees off the track over many seconds, the velocity's
-    # direction 8 over a few
+    # GIVEN PX4's SIH rover's estimate with a wander of the size and times its real runs
+    # show: the heading some 4 degrees off the track over many seconds, the velocity 0.25 m/s
+    # off on each axis over a few (identify on the real rover: 0.27-0.28 m/s over 1.8-2.2 s)
     wander = {
         "heading_wander_rad": 0.07,
         "heading_wander_s": 12.0,
-        "velocity_wander_rad": 0.15,
-        "velocity_wander_s": 4.0,
+        "velocity_wander_m_s": 0.25,
+        "velocity_wander_s": 3.0,
     }
     est = ", ".join(f"{k}: {v}" for k, v in wander.items())
     got, stderr = identified(
         tmp_path,
         f"vehicle: {{preset: px4-rover-ackermann, estimate: {{{est}}}}}\nsitl: {{seed: 4}}\n",
     )
-    # THEN each within what one run of the plan can tell. Seeds 1-10 read the heading's
-    # 0.044-0.081 rad over 3.6-25 s, and the velocity's 0.13-0.19 rad over 2.2-16 s but for
-    # seed 3 (0.25 rad over 32 s: a slow stretch in the draw is taken for a long time). The
-    # heading's time is far from the 0.8-1.6 s the plan without its circle read for a 3 s one
+    # THEN each within what one run of the plan can tell, and the velocity's as m/s, not as an
+    # angle. Seeds 1-10 read the velocity's 0.21-0.29 m/s over 2.2-7.1 s (median 3.0 s); read
+    # as if the track did not turn, 2.0-2.5 s in eight of them (and 22 s in one)
     assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.4)
     assert 3.0 <= got["heading_wander_s"] <= 60.0
-    assert got["velocity_wander_rad"] == pytest.approx(wander["velocity_wander_rad"], rel=0.4)
-    assert 1.5 <= got["velocity_wander_s"] <= 20.0
+    assert got["velocity_wander_m_s"] == pytest.approx(wander["velocity_wander_m_s"], rel=0.2)
+    assert 2.0 <= got["velocity_wander_s"] <= 8.0
+    assert got["velocity_wander_rad"] == 0.0
     assert got["velocity_bias_rad"] == 0.0 and "a wander, not a bias" in stderr
 
 

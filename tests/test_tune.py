@@ -104,6 +104,7 @@ def test_batch_agrees_with_sim_with_the_wander_identify_measures_on_px4() -> Non
         "vehicle.estimate.heading_wander_s=3.1",
         "vehicle.estimate.velocity_wander_rad=0.1",
         "vehicle.estimate.velocity_wander_s=12.8",
+        "vehicle.estimate.velocity_wander_m_s=0.1",  # and the velocity's own, in m/s
     )
     # PX4's course filter: the heading's wander reaches the law as well as the velocity's
     filtered = "guidance.course_filter_s=20"

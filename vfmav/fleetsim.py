@@ -26,7 +26,7 @@ from vfmav import metrics
 from vfmav.fleet import Fleet
 from vfmav.guidance import AT_REST_M_S, Guidance, Scenario, build, reported_state
 from vfmav.law import VehicleState
-from vfmav.model import Wander, lateral_error, measure
+from vfmav.model import NO_WANDER, Wander, lateral_error, measure
 from vfmav.runlog import RunLog
 from vfmav.traffic import Track
 from vfmav.world import Circle, World
@@ -143,7 +143,7 @@ def run(fleet: Fleet, law_name: str | None = None) -> FleetResult:
             rng = rngs[i]
             draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
             w = wanders[i]
-            m = measure(s, sc.estimate, draws, w.at(t) if w is not None else (0.0, 0.0), lateral[i])
+            m = measure(s, sc.estimate, draws, w.at(t) if w is not None else NO_WANDER, lateral[i])
             sense = sc.avoidance is not None and bool(seen.obstacles)
             points = sc.scanner.points(seen, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
             tracks = [h.at(t) for k, h in enumerate(heard) if k != i]

@@ -31,7 +31,8 @@ squares on the model of :mod:`vfmav.model` driven by the setpoints actually sent
   velocity bias (so that both are against the track, as the model takes them); noise
   from each sample of heading, position and velocity on the straight legs less the line
   through its neighbours on their own times (the streams come at uneven intervals); the slow
-  wander of heading and velocity direction against each sample's local track, on every
+  wander of the heading (an angle) and of the velocity (m/s across the track, an additive
+  error: ``estimate.velocity_wander_m_s``) against each sample's local track, on every
   steady leg, the circle above all: see :func:`wander`.
 
 A dead time includes everything between the setpoint leaving and the vehicle answering (link,
@@ -212,6 +213,7 @@ class Identified:
     heading_wander_s: float
     velocity_wander_rad: float
     velocity_wander_s: float
+    velocity_wander_m_s: float
     velocity_coupling_s: float
     speed_rms_m_s: float
     yaw_rate_rms_rad_s: float
@@ -581,23 +583,26 @@ def estimate_errors(a: dict[str, FloatArray], min_speed_m_s: float = 1.0) -> Est
         np.angle(np.exp(1j * (a["heading"] - track))),
         still.heading_wander_s,
     )
+    # the velocity's wander in m/s across the track: an additive error, of one size at every
+    # speed (PX4's, at rest too), not an angle
     v_wander, v_time = wander(
         a["t"],
         steady_runs,
-        np.angle(np.exp(1j * (np.arctan2(a["vy"], a["vx"]) - track))),
+        ground * np.angle(np.exp(1j * (np.arctan2(a["vy"], a["vx"]) - track))),
         still.velocity_wander_s,
+        track,
     )
     return Estimate(
-        hdg_bias,
-        hdg_noise,
-        pos_noise,
-        vel_noise,
-        vel_bias,
-        h_wander,
-        h_time,
-        v_wander,
-        v_time,
-        velocity_coupling(a, hdg_bias, vel_bias, vel_noise, pos_noise),
+        heading_bias_rad=hdg_bias,
+        heading_noise_rad=hdg_noise,
+        position_noise_m=pos_noise,
+        velocity_noise_m_s=vel_noise,
+        velocity_bias_rad=vel_bias,
+        heading_wander_rad=h_wander,
+        heading_wander_s=h_time,
+        velocity_wander_s=v_time,
+        velocity_wander_m_s=v_wander,
+        velocity_coupling_s=velocity_coupling(a, hdg_bias, vel_bias, vel_noise, pos_noise),
     )
 
 
@@ -698,14 +703,19 @@ def _local_track(
     return track, chord
 
 
-def mean_removed_covariance(n: int, k: int, a: float) -> float:
+def mean_removed_covariance(n: int, k: int, a: complex) -> float:
     """The expected autocovariance at a lag of ``k`` samples of a unit first-order
     Gauss-Markov process (one-step correlation ``a``) seen for ``n`` samples, once the mean of
-    those ``n`` is taken out (which takes away the part slower than the window)."""
+    those ``n`` is taken out (which takes away the part slower than the window).
+
+    A complex ``a = |a| e^(i w dt)`` is such a process in two axes (north and east, each of
+    unit variance) seen across a track that turns at ``w``: its correlation at ``k`` samples
+    is ``Re(a^k) = |a|^k cos(w k dt)``, and every sum below is the real part of the same sum
+    of powers of ``a``."""
     i = np.arange(n)
     # each sample's covariance with the window's mean
     g = ((1.0 - a ** (i + 1)) + (a - a ** (n - i))) / (1.0 - a) / n
-    return float(a**k - g[: n - k].mean() - g[k:].mean() + g.mean())
+    return float(np.real(a**k - g[: n - k].mean() - g[k:].mean() + g.mean()))
 
 
 def wander(
@@ -713,36 +723,51 @@ def wander(
     runs: Sequence[npt.NDArray[np.intp]],
     error: FloatArray,
     default_s: float,
+    track: FloatArray | None = None,
 ) -> tuple[float, float]:
     """(standard deviation, correlation time s) of a slow error against the track, from the
     steady runs: each run's error less its own mean (which holds the bias, and a turn's
     sideslip), its autocovariance at :data:`WANDER_LAGS_S` within the run, and the first-order
     Gauss-Markov process whose expected autocovariance, after the same mean is taken out,
     fits those best (weighted by the pairs at each lag; the times tried go up to the longest
-    run). The white noise and the chords' position noise add next to nothing at those lags
-    (white noise of variance s^2 adds -s^2 / n once a run's mean of n is taken out). Nothing
-    beyond the noise: (0, ``default_s``)."""
+    run). Given the ``track`` direction, the error is the cross-track part of one fixed in
+    the north-east frame (the velocity's additive error): a run whose track turns sees it
+    turn away, and its expected autocovariance is the turning one (see
+    :func:`mean_removed_covariance`). The white noise and the chords' position noise add
+    next to nothing at those lags (white noise of variance s^2 adds -s^2 / n once a run's
+    mean of n is taken out). Nothing beyond the noise: (0, ``default_s``)."""
     dt = sample_interval_s(t)
-    rows: list[tuple[int, int, float, float]] = []  # (samples, lag, autocovariance, pairs)
+    # (samples, lag, autocovariance, pairs, track's turn in one sample interval)
+    rows: list[tuple[int, int, float, float, float]] = []
     for r in runs:
-        seg = error[r][np.isfinite(error[r])]
+        seen = np.isfinite(error[r])
+        seg = error[r][seen]
         seg = seg - seg.mean() if len(seg) else seg
+        turn = 0.0
+        if track is not None and len(seg) > 1:
+            course = np.unwrap(track[r][seen])
+            turn = float(course[-1] - course[0]) / (len(seg) - 1)
         for lag_s in WANDER_LAGS_S:
             k = round(lag_s / dt)
             if k < 1 or 2 * k > len(seg):
                 continue
-            rows.append((len(seg), k, float(np.mean(seg[:-k] * seg[k:])), float(len(seg) - k)))
+            c = float(np.mean(seg[:-k] * seg[k:]))
+            rows.append((len(seg), k, c, float(len(seg) - k), turn))
     if len(rows) < 3:
         return 0.0, default_s
-    cov = np.array([c for _, _, c, _ in rows])
-    pairs = np.array([p for _, _, _, p in rows])
-    longest = max(n for n, _, _, _ in rows) * dt
+    cov = np.array([c for _, _, c, _, _ in rows])
+    pairs = np.array([p for _, _, _, p, _ in rows])
+    longest = max(n for n, _, _, _, _ in rows) * dt
     best = (math.inf, 0.0, default_s)
     for tau in WANDER_TIMES_S:
         if tau > longest:
             break
         a = math.exp(-dt / tau)
-        f = np.array([mean_removed_covariance(n, k, a) for n, k, _, _ in rows])
+        expected: dict[tuple[int, int, float], float] = {}  # runs alike share their figures
+        for n, k, _, _, w in rows:
+            if (n, k, w) not in expected:
+                expected[n, k, w] = mean_removed_covariance(n, k, a * np.exp(1j * w))
+        f = np.array([expected[n, k, w] for n, k, _, _, w in rows])
         den = float(np.sum(pairs * f * f))
         if den <= 0.0:
             continue

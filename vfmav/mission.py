@@ -160,7 +160,8 @@ class EstimateSpec:
     standard deviations of white noise on heading, each position and each velocity axis, and
     the bias of the velocity's direction against the track its positions draw (rad, + =
     clockwise), and the slow wander of heading and velocity direction against the track
-    (standard deviation, rad, and correlation time, s: :class:`vfmav.model.Wander`), and the
+    (standard deviation, rad, and correlation time, s: :class:`vfmav.model.Wander`) and of
+    the velocity itself (each axis, m/s, with the velocity direction's time), and the
     time constant of the velocity's error from acceleration through the heading bias (s, 0 =
     none: :func:`vfmav.model.lateral_error`)."""
 
@@ -173,6 +174,7 @@ class EstimateSpec:
     heading_wander_s: float = num(10.0, 0.0, 1000.0, lo_open=True)
     velocity_wander_rad: float = num(0.0, 0.0, 1.0)
     velocity_wander_s: float = num(3.0, 0.0, 1000.0, lo_open=True)
+    velocity_wander_m_s: float = num(0.0, 0.0, 100.0)
     velocity_coupling_s: float = num(0.0, 0.0, 100.0)
 
 

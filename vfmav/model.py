@@ -87,6 +87,12 @@ class Estimate:
     velocity_wander_rad: float = 0.0
     """The same for the velocity's direction, correlation time ``velocity_wander_s``."""
     velocity_wander_s: float = 3.0
+    velocity_wander_m_s: float = 0.0
+    """Standard deviation of each axis (north, east) of the reported velocity's slow additive
+    error (m/s), first-order Gauss-Markov with the correlation time ``velocity_wander_s``: an
+    estimator whose velocity is held by GPS velocity errs by so many m/s at any speed, at
+    rest too, and so turns the velocity's direction the more the slower the vehicle goes
+    (PX4's SIH rover: about 0.25 m/s per axis over 2 s, by ``vfmav identify``)."""
     velocity_coupling_s: float = 0.0
     """The reported velocity's error from acceleration: an estimator that integrates its
     accelerometers through its heading error (``heading_bias_rad``) gains a lateral velocity
@@ -102,7 +108,11 @@ class Estimate:
 
     @property
     def wanders(self) -> bool:
-        return self.heading_wander_rad > 0 or self.velocity_wander_rad > 0
+        return (
+            self.heading_wander_rad > 0
+            or self.velocity_wander_rad > 0
+            or self.velocity_wander_m_s > 0
+        )
 
 
 def lateral_error(est: Estimate, error_m_s: float, speed_change_m_s: float, dt_s: float) -> float:
@@ -120,43 +130,63 @@ WANDER_STEP_S = 0.05
 """The grid :class:`Wander` draws its processes on (linear between its points)."""
 
 
+NO_WANDER = (0.0, 0.0, 0.0, 0.0)
+"""What :meth:`Wander.at` gives for an estimate that does not wander."""
+
+
 class Wander:
-    """The estimate's slow errors at any time: two first-order Gauss-Markov processes (heading
-    and velocity direction, each with its standard deviation and correlation time) drawn on a
-    grid of :data:`WANDER_STEP_S` from their own seed and interpolated linearly, so that an
-    instant reads the same however often it is sampled. Time only goes forward: two grid
-    points are kept, so memory stays flat over hours."""
+    """The estimate's slow errors at any time: first-order Gauss-Markov processes (the heading,
+    the velocity's direction, and the velocity's north and east additive errors, each with its
+    standard deviation and correlation time) drawn on a grid of :data:`WANDER_STEP_S` from
+    their own seed and interpolated linearly, so that an instant reads the same however often
+    it is sampled. The additive errors draw from a stream of their own, so that adding them
+    moves nothing else. Time only goes forward: two grid points are kept, so memory stays flat
+    over hours."""
 
     def __init__(self, est: Estimate, seed: int) -> None:
-        self._sd = (est.heading_wander_rad, est.velocity_wander_rad)
-        self._a = tuple(
+        self._sd = (
+            est.heading_wander_rad,
+            est.velocity_wander_rad,
+            est.velocity_wander_m_s,
+            est.velocity_wander_m_s,
+        )
+        ah, av = (
             math.exp(-WANDER_STEP_S / max(tau, 1e-9))
             for tau in (est.heading_wander_s, est.velocity_wander_s)
         )
+        self._a = (ah, av, av, av)
         self._rng = np.random.default_rng((seed, 0x57A9))
-        first = self._rng.standard_normal(2)
+        self._additive = np.random.default_rng((seed, 0x57AA)) if est.velocity_wander_m_s else None
         self._k = 0
-        self._lo = (float(self._sd[0] * first[0]), float(self._sd[1] * first[1]))
+        self._lo = tuple(sd * e for sd, e in zip(self._sd, self._draw(), strict=True))
         self._hi = self._next(self._lo)
 
-    def _next(self, w: tuple[float, float]) -> tuple[float, float]:
-        e = self._rng.standard_normal(2)
-        h = self._a[0] * w[0] + self._sd[0] * math.sqrt(1.0 - self._a[0] ** 2) * e[0]
-        v = self._a[1] * w[1] + self._sd[1] * math.sqrt(1.0 - self._a[1] ** 2) * e[1]
-        return float(h), float(v)
+    def _draw(self) -> list[float]:
+        e = [float(x) for x in self._rng.standard_normal(2)]
+        more = self._additive.standard_normal(2) if self._additive else (0.0, 0.0)
+        return e + [float(x) for x in more]
 
-    def at(self, t_s: float) -> tuple[float, float]:
-        """(heading error, velocity-direction error) in rad at ``t_s`` (s; time only goes
-        forward, to within one grid step)."""
+    def _next(self, w: tuple[float, ...]) -> tuple[float, ...]:
+        return tuple(
+            a * x + sd * math.sqrt(1.0 - a * a) * e
+            for a, x, sd, e in zip(self._a, w, self._sd, self._draw(), strict=True)
+        )
+
+    def at(self, t_s: float) -> tuple[float, float, float, float]:
+        """(heading error rad, velocity-direction error rad, velocity's north and east errors
+        m/s) at ``t_s`` (s; time only goes forward, to within one grid step)."""
         k = max(0, math.floor(t_s / WANDER_STEP_S))
         if k < self._k:
             raise ValueError(f"the wander was asked for t = {t_s} s, behind its grid")
         while self._k < k:
             self._k, self._lo, self._hi = self._k + 1, self._hi, self._next(self._hi)
         f = min(max(t_s / WANDER_STEP_S - k, 0.0), 1.0)
+        lo, hi = self._lo, self._hi
         return (
-            self._lo[0] + f * (self._hi[0] - self._lo[0]),
-            self._lo[1] + f * (self._hi[1] - self._lo[1]),
+            lo[0] + f * (hi[0] - lo[0]),
+            lo[1] + f * (hi[1] - lo[1]),
+            lo[2] + f * (hi[2] - lo[2]),
+            lo[3] + f * (hi[3] - lo[3]),
         )
 
 
@@ -297,19 +327,21 @@ def measure(
     state: UnicycleState,
     est: Estimate,
     e: tuple[float, ...] = (),
-    wander: tuple[float, float] = (0.0, 0.0),
+    wander: tuple[float, float, float, float] = NO_WANDER,
     lateral_m_s: float = 0.0,
 ) -> Measured:
     """What the estimator reports for ``state``; ``e`` holds five standard-normal draws
-    (x, y, vx, vy, heading) when the estimate is noisy, ``wander`` the slow errors of heading
-    and velocity direction at this instant (:meth:`Wander.at`), ``lateral_m_s`` the velocity's
-    lateral error from acceleration (:func:`lateral_error`)."""
+    (x, y, vx, vy, heading) when the estimate is noisy, ``wander`` the slow errors of heading,
+    velocity direction and velocity at this instant (:meth:`Wander.at`), ``lateral_m_s`` the
+    velocity's lateral error from acceleration (:func:`lateral_error`)."""
     turn = est.velocity_bias_rad + wander[1]
     if turn:
         course = state.heading_rad + turn
         vx, vy = state.speed_m_s * math.cos(course), state.speed_m_s * math.sin(course)
     else:
         vx, vy = state.velocity_ned
+    vx += wander[2]
+    vy += wander[3]
     if lateral_m_s:
         vx -= lateral_m_s * math.sin(state.heading_rad)
         vy += lateral_m_s * math.cos(state.heading_rad)

@@ -12,7 +12,7 @@ import numpy as np
 from vfmav import metrics
 from vfmav.guidance import AT_REST_M_S, Blocked, Guidance, Scenario, reported_state
 from vfmav.law import VehicleState
-from vfmav.model import Wander, lateral_error, measure
+from vfmav.model import NO_WANDER, Wander, lateral_error, measure
 from vfmav.runlog import RunLog
 
 
@@ -42,7 +42,7 @@ def run(scenario: Scenario, law_name: str | None = None) -> SimResult:
         # the log and the metrics hold the truth; the law sees what the estimator reports
         vs = VehicleState(state.x_m, state.y_m, state.heading_rad, state.speed_m_s)
         draws = tuple(rng.standard_normal(5).tolist()) if rng is not None else ()
-        m = measure(state, est, draws, wander.at(t) if wander is not None else (0.0, 0.0), lateral)
+        m = measure(state, est, draws, wander.at(t) if wander is not None else NO_WANDER, lateral)
         now = world.at(t)  # moving obstacles where they are at t (the world itself if none)
         points = scanner.points(now, vs.x_m, vs.y_m, vs.heading_rad) if sense else ()
         step = guidance.step(

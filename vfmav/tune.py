@@ -853,7 +853,7 @@ class _Batch:
             else None
         )
         # the slow wander at each step (the same for every set), as vfmav sim draws it
-        self.wander = np.zeros((self.n_steps + 1, 2))
+        self.wander = np.zeros((self.n_steps + 1, 4))
         if est.wanders:
             w = Wander(est, self.sc.mission.sim.seed)
             self.wander[:] = [w.at(n * self.dt) for n in range(self.n_steps + 1)]
@@ -943,8 +943,8 @@ class _Batch:
         est, x, y, psi, v = self.est, self.x, self.y, self.psi, self.v
         turn = est.velocity_bias_rad + self.wander[n, 1]
         course = psi + turn if turn else psi
-        vx = v * np.cos(course)
-        vy = v * np.sin(course)
+        vx = v * np.cos(course) + self.wander[n, 2]
+        vy = v * np.sin(course) + self.wander[n, 3]
         if est.velocity_coupling_s > 0.0:
             vx = vx - self.lateral * np.sin(psi)
             vy = vy + self.lateral * np.cos(psi)
