@@ -708,11 +708,14 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
         here.mkdir(parents=True, exist_ok=True)
         (here / "vfmav.log").write_text(r.stderr)
         row.exit_status = str(r.returncode)
+        row.wall_s = time.monotonic() - t0
         if not r.stdout.strip():
-            return filled(row, r, name, here)  # its last error line is the note
+            row = filled(row, r, name, here)  # its last error line is the note
+            row.note = f"seed {seed}: {row.note}"
+            return row
         csv_path = step_csv(here, name)
         if csv_path is None:
-            row.note = f"no per-step CSV in {here}"
+            row.note = f"seed {seed}: no per-step CSV in {here}"
             return row
         seeds.append(
             filled(Row(v.key, name, row.method, exit_status=row.exit_status), r, name, csv_path)
@@ -722,22 +725,36 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
 
 
 def seed_median(row: Row, seeds: Sequence[Row]) -> Row:
-    """``row`` with each figure the median of the seeds' runs, their exit statuses (one, when
-    they agree), and the range of peak and RMS in its note."""
+    """``row`` with each figure the median of the seeds' runs (a settling time only if every
+    seed settled: a median of those that did would flatter the model), their exit statuses
+    (one, when they agree; else each with its count, in the note too), and the range of peak
+    and RMS in its note."""
     for name in (
         "peak_m", "rms_m", "peak_10_m", "rms_10_m", "final_m", "settling_s", "mean_speed_m_s",
         "saturated",
     ):  # fmt: skip
         got = [getattr(s, name) for s in seeds if getattr(s, name) is not None]
-        setattr(row, name, float(np.median(got)) if got else None)
-    row.exit_status = "/".join(sorted({s.exit_status for s in seeds}))
+        whole = len(got) == len(seeds) or name != "settling_s"
+        setattr(row, name, float(np.median(got)) if got and whole else None)
+    statuses = sorted({s.exit_status for s in seeds})
+    row.exit_status = "/".join(statuses)
+    notes = []
+    if len(statuses) > 1:
+        counts = ", ".join(
+            f"exit {x} in {sum(s.exit_status == x for s in seeds)}" for x in statuses
+        )
+        notes.append(counts)
+    unsettled = sum(s.settling_s is None for s in seeds)
+    if 0 < unsettled < len(seeds):
+        notes.append(f"{unsettled} of {len(seeds)} never settled")
     peaks = [s.peak_m for s in seeds if s.peak_m is not None]
     rmss = [s.rms_m for s in seeds if s.rms_m is not None]
     if peaks and rmss:
-        row.note = (
+        notes.append(
             f"seeds {MODEL_SEEDS[0]}-{MODEL_SEEDS[-1]}: peak {min(peaks):.3f}-{max(peaks):.3f}, "
             f"RMS {min(rmss):.3f}-{max(rmss):.3f} m"
         )
+    row.note = "; ".join(notes)
     return row
 
 

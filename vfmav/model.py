@@ -92,7 +92,7 @@ class Estimate:
     error (m/s), first-order Gauss-Markov with the correlation time ``velocity_wander_s``: an
     estimator whose velocity is held by GPS velocity errs by so many m/s at any speed, at
     rest too, and so turns the velocity's direction the more the slower the vehicle goes
-    (PX4's SIH rover: about 0.25 m/s per axis over 2 s, by ``vfmav identify``)."""
+    (PX4's SIH rover: 0.28-0.29 m/s per axis over 2.2-2.8 s, by ``vfmav identify``)."""
     velocity_coupling_s: float = 0.0
     """The reported velocity's error from acceleration: an estimator that integrates its
     accelerometers through its heading error (``heading_bias_rad``) gains a lateral velocity
@@ -168,7 +168,7 @@ class Wander:
 
     def _next(self, w: tuple[float, ...]) -> tuple[float, ...]:
         return tuple(
-            a * x + sd * math.sqrt(1.0 - a * a) * e
+            a * x + sd * math.sqrt(1.0 - a**2) * e
             for a, x, sd, e in zip(self._a, w, self._sd, self._draw(), strict=True)
         )
 
