@@ -315,7 +315,8 @@ def test_identify_measures_the_slow_wander_of_heading_and_velocity_px4_has(
     )
     # THEN each within what one run of the plan can tell, and the velocity's as m/s, not as an
     # angle. Seeds 1-10 read the velocity's 0.21-0.29 m/s over 2.2-7.1 s (median 3.0 s); read
-    # as if the track did not turn, 2.0-2.5 s in eight of them (and 22 s in one)
+    # as if the track did not turn, 2.0-2.8 s in seven, 4.0-4.5 s in two, 22 s in one (median
+    # 2.5 s)
     assert got["heading_wander_rad"] == pytest.approx(wander["heading_wander_rad"], rel=0.4)
     assert 3.0 <= got["heading_wander_s"] <= 60.0
     assert got["velocity_wander_m_s"] == pytest.approx(wander["velocity_wander_m_s"], rel=0.2)
