@@ -108,6 +108,42 @@ def speed_of(p: Any) -> float:
     return math.hypot(p.vx, p.vy)
 
 
+@pytest.mark.parametrize(("heading_deg", "cdeg"), [(90.0, 9000), (-90.0, 27000), (-135.0, 22500)])
+def test_a_ground_station_sees_the_heading_and_course_in_centidegrees_clockwise_from_north(
+    tmp_path: Path, heading_deg: float, cdeg: int
+) -> None:
+    # GIVEN a rover facing east, west or south-west, driven straight ahead at 3 m/s
+    start = f"{{x_m: 0, y_m: 0, heading_rad: {math.radians(heading_deg)!r}}}"
+    world = world_file(tmp_path, f"vehicle: {{start: {start}}}\n")
+    with sitl("--world", str(world), "--speedup", "5") as s:
+        m = connect(s.tcp())
+        for msg_id in (
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+        ):
+            assert set_rate(m, msg_id, 20) == mav.MAV_RESULT_ACCEPTED
+        assert set_mode(m, GUIDED) == mav.MAV_RESULT_ACCEPTED
+        assert arm(m) == mav.MAV_RESULT_ACCEPTED
+        for _ in range(40):  # 2 simulated s, one setpoint per pose
+            assert recv(m, "LOCAL_POSITION_NED") is not None
+            send_velocity(m, 3.0, 0.0)
+        g = recv(m, "GLOBAL_POSITION_INT")
+        gps = recv(m, "GPS_RAW_INT")
+        m.close()
+    # THEN GLOBAL_POSITION_INT says the heading (0..35999 cdeg, clockwise from north) and the
+    # velocity in cm/s north and east, and GPS_RAW_INT the course over the ground and speed,
+    # as the autopilots send them (a ground station draws the vehicle from these)
+    assert g is not None and gps is not None
+    assert abs(g.hdg - cdeg) <= 1
+    h = math.radians(heading_deg)
+    assert (g.vx, g.vy) == (
+        pytest.approx(300 * math.cos(h), abs=2),
+        pytest.approx(300 * math.sin(h), abs=2),
+    )
+    assert abs(gps.cog - cdeg) <= 1 and gps.vel == pytest.approx(300, abs=2)
+
+
 def test_stops_after_guided_timeout_and_says_so() -> None:
     with sitl("--speedup", "5") as s:
         m = connect(s.tcp())

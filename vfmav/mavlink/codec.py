@@ -513,11 +513,6 @@ def sensor_orientation_bearing_rad(orientation: int) -> float | None:
     return None
 
 
-def bearing_to_orientation(bearing_rad: float) -> int:
-    """The nearest MAV_SENSOR_ORIENTATION 0-7 for a horizontal bearing (clockwise)."""
-    return round(math.degrees(bearing_rad) / 45.0) % 8
-
-
 def obstacle_distance_points(msg: Message) -> list[tuple[float, float]]:
     """OBSTACLE_DISTANCE -> (range_m, bearing_rad) for every bin with a valid reading.
 
