@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import math
 import struct
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from vfmav import metrics
+from vfmav import cli, metrics
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.autopilot import (
     ARDUPILOT,
@@ -248,9 +249,28 @@ def test_a_run_that_reaches_its_reference_and_stays_on_it_is_on_track() -> None:
 def test_a_run_that_never_gets_there_or_leaves_again_is_off_track() -> None:
     assert outcome([5.0, 4.0, 3.0, 2.0])["on_track"] is False  # never within 1 m
     assert outcome([0.1, 0.2, 0.5, 2.0])["on_track"] is False  # ends 2 m off
+    # on it for 20 steps, then 2 m off at the end: the RMS (0.45 m) passes, the end does not
+    late = outcome([0.1] * 20 + [2.0])
+    assert late["on_track"] is False and late["rms_cross_track_acquired_m"] < 0.5
     # ends within 1 m, but wandered 2-3 m off on the way: the RMS says so
     wander = outcome([0.1, 3.0, 3.0, 3.0, 2.0, 0.5])
     assert wander["on_track"] is False and wander["rms_cross_track_acquired_m"] > 1.0
+
+
+def test_a_channel_not_followed_ends_with_exit_4_even_on_track(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # GIVEN a mission complete and on its reference, but the speed channel not followed
+    done = {"on_track": True, "tolerance_m": 1.0}
+    ran = SimpleNamespace(exit_reason="mission complete", blocked=None, not_following=["speed"])
+    # THEN the exit status is 4 and the last line says which channel, not "off track"
+    assert cli.outcome(ran, done) == cli.EXIT_OFF_TRACK
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "NOT FOLLOWING: the vehicle did not follow the speed" in last
+    assert "OFF TRACK" not in last
+    # AND followed, the same run ends 0 and says nothing
+    ran.not_following = []
+    assert cli.outcome(ran, done) == 0 and capsys.readouterr().err == ""
 
 
 def test_a_swerve_round_an_obstacle_is_not_losing_the_track() -> None:
