@@ -121,6 +121,35 @@ def test_engaged_it_starts_the_mission_and_guides_every_pose() -> None:
     assert rig.core.counters.steps == 11
 
 
+def test_anchored_at_the_start_the_mission_turns_and_moves_with_the_vehicle() -> None:
+    # GIVEN a mission that starts at (500, 0) facing north, anchored at the start, and a
+    # vehicle at N 20 E 30 facing east (+90 degrees: the mission turns a quarter right)
+    rig = engaged(Rig(("service.anchor=start",)))
+    m = rig.ap.mav
+
+    def pose_at(north: float, east: float, vn: float, ve: float) -> list[Setpoint]:
+        rig.t_s += PERIOD_S
+        rig.wall += PERIOD_S
+        ms = mc.s_to_ms(rig.t_s)
+        rig.feed(m.attitude_encode(ms, 0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0))
+        rig.feed(m.local_position_ned_encode(ms, north, east, 0.0, vn, ve, 0.0))
+        assert rig.tel.pose is not None
+        rig.core.pose(rig.tel.pose, rig.wall)
+        return setpoints(rig.drain())
+
+    (first,) = pose_at(20.0, 30.0, 0.0, 5.0)
+    # WHEN it has gone 10 m along its nose (east) and drifts 1 m/s to its right (south)
+    (later,) = pose_at(20.0, 40.0, -1.0, 5.0)
+    # THEN the guidance sees it where the mission starts, then 10 m along the mission's
+    # heading (north), facing north, its drift to its right in the mission (east)
+    assert first.state is not None and later.state is not None
+    near = {"abs": 1e-5}  # ATTITUDE carries a float32 yaw
+    assert (first.state.x_m, first.state.y_m) == (pytest.approx(500.0), pytest.approx(0.0, **near))
+    assert (later.state.x_m, later.state.y_m) == (pytest.approx(510.0), pytest.approx(0.0, **near))
+    assert later.state.heading_rad == pytest.approx(0.0, **near)
+    assert later.state.course_rad == pytest.approx(math.atan2(1.0, 5.0), **near)
+
+
 def test_leaving_guided_pauses_and_the_mission_clock_stands_still() -> None:
     rig = engaged(Rig())
     for _ in range(10):
