@@ -4,7 +4,8 @@ copy of the tree and the tests are run on it with ``-x``. A mutation the tests p
 
 Usage: mutation_audit.py [--e2e | --all] [NAME ...]
 (default: the tests that start no SITL; ``--e2e`` the e2e tests; ``--all`` both). Prints one
-line a mutation: the first failing test, or SURVIVED; exit status 1 when any survived.
+line a mutation: the first failing test, SURVIVED, or NOT APPLIED (its text is no longer in
+the code); exit status 1 when any survived or was not applied.
 """
 
 from __future__ import annotations
@@ -241,7 +242,7 @@ COPIED = ("vfmav", "sitl", "tests", "configs", "benchmarks", "pyproject.toml")
 
 
 def run(name: str, path: str, old: str, new: str, marker: list[str], tmp: Path) -> bool:
-    """True when the tests catch the mutation."""
+    """True when the mutation applies and the tests catch it."""
     tree = tmp / "tree"
     shutil.rmtree(tree, ignore_errors=True)
     tree.mkdir()
@@ -254,8 +255,9 @@ def run(name: str, path: str, old: str, new: str, marker: list[str], tmp: Path) 
     target = tree / path
     text = target.read_text()
     if text.count(old) != 1:
-        print(f"{name:38s} not applied: the text is found {text.count(old)} times in {path}")
-        return True
+        # the code has moved on: the audit no longer tests this, which is a failure too
+        print(f"{name:38s} NOT APPLIED: its text is found {text.count(old)} times in {path}")
+        return False
     target.write_text(text.replace(old, new))
     t0 = time.monotonic()
     done = subprocess.run(
