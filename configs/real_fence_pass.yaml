@@ -31,6 +31,10 @@ guidance:
 avoidance:
   enabled: true
   d_saf_m: 3
+  # a car round what it sees: the spring pulls to the nearest line 2 d_saf clear of every
+  # point, at most 20 m off the path (a 45-degree arc at 17 m reaches 6.5 m to each side), in
+  # place of the paper's push, which swung the car 73 degrees off and braked it to a creep
+  detour_max_m: 20
   scanner: {fov_rad: pi, beams: 181, range_m: 20}
   # the SITL's sensor searches one ray per sector by bisection, which may read past what the
   # ray crosses: a far reading frees nothing, and each reading's arc is kept for 10 s

@@ -252,10 +252,10 @@ def test_a_mission_into_a_wall_ends_blocked_without_hitting_anything(name: str) 
     code, m, err = demo_run(str(ROOT / "configs" / f"{name}.yaml"))
     assert m["collisions"] == 0 and m["min_obstacle_clearance_m"] > 0.0
     assert "NOT FOLLOWING" not in err
-    # BLOCKED (exit 5): the car swerves left of the circle and creeps until the creep rule
-    # stops it (t = 27.6 s of 50 on this VM); on a loaded machine the lockstep's waits can
-    # time out, the timing shifts and the run may end off track first (exit 4): never a
-    # normal end, never a collision
+    # BLOCKED (exit 5): the car goes round the circle on its detour and the brake stops it
+    # before the wall (t = 33.8 s of 50 on this VM); on a loaded machine the lockstep's
+    # waits can time out, the timing shifts and the run may end off track first (exit 4):
+    # never a normal end, never a collision
     assert code in (4, 5), err[-2000:]
     assert ("BLOCKED at t = " in err) == (code == 5)
 

@@ -13,6 +13,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from vfmav import law, obstacle
 from vfmav.baselines import NLGLParams, PurePursuitParams, nlgl, pure_pursuit
 from vfmav.geo import Home, to_ned
@@ -33,6 +35,7 @@ from vfmav.sectors import Sector, SectorMap, sector_points
 from vfmav.tracker import ObstacleTracker, apart_from
 from vfmav.traffic import NO_TRAFFIC, Track, TrafficForce, TrafficParams, TrafficSides
 from vfmav.traffic import repulsion as traffic_repulsion
+from vfmav.types import ObstacleForce
 from vfmav.world import Scanner, World, obstacles_from
 
 STOP_DECEL_SHARE = 0.5
@@ -46,6 +49,9 @@ SIDE_MEMORY_S = 3.0
 """The side an obstacle was passed on is kept this long after it was last in view (a sensor
 that loses it for a moment, as a sector's single ray does, does not make the vehicle choose
 again)."""
+DETOUR_RETURN_M_S = 1.0
+"""The detour's line comes back toward the path at most this fast (m/s) once what closed it is
+passed (it moves out at once)."""
 CRAWL_M_S = 0.25
 """The brake's cap below this: the way ahead is blocked (:meth:`Guidance._brake`)."""
 NO_PROGRESS_S = 15.0
@@ -225,7 +231,9 @@ def build(m: Mission, home: Home | None = None) -> Scenario:
             creep_speed_m_s=g.creep_speed_m_s,
         ),
         avoidance=(
-            AvoidanceParams(a.k_o, a.d_saf_m, sc.range_m, a.width_m, a.stop_margin_m)
+            AvoidanceParams(
+                a.k_o, a.d_saf_m, sc.range_m, a.width_m, a.stop_margin_m, a.detour_max_m
+            )
             if a.enabled
             else None
         ),
@@ -280,6 +288,16 @@ class Blocked:
         return f"BLOCKED at t = {self.t_s:.1f} s: {self.why}; sensors: {self.picture}"
 
 
+def beside(ref: law.ReferencePoint, offset_m: float) -> law.ReferencePoint:
+    """The reference moved ``offset_m`` to its right (left when negative), across its heading."""
+    if offset_m == 0.0:
+        return ref
+    h = ref.heading_rad
+    return dataclasses.replace(
+        ref, x_m=ref.x_m - offset_m * math.sin(h), y_m=ref.y_m + offset_m * math.cos(h)
+    )
+
+
 def v_prev(previous_speed_m_s: float | None, state: law.VehicleState) -> float:
     """The speed the acceleration limit starts from: the last command, or the measured."""
     return state.speed_m_s if previous_speed_m_s is None else previous_speed_m_s
@@ -303,6 +321,10 @@ class Guidance:
         self.creep_s = 0.0  # how long the vehicle has been creeping (law.CREEP_MAX_S)
         self.obstacle_side: Side = "none"  # the side the last step passed an obstacle on
         self.obstacle_seen_t = -math.inf  # when an obstacle was last in view
+        self.detour_m = 0.0  # the detour's offset from the path (m, positive right)
+        self.detour_side: Side = "none"  # the side the detour passes on
+        self.detour_seen_t = -math.inf  # when the path was last closed
+        self.detour_nearest_m = math.inf  # the nearest point the detour saw
         av = scenario.mission.avoidance
         self.sector_map = SectorMap(av.sector_memory_s, scenario.scanner.range_m, av.sector_free)
         """The sector readings fused over time (:mod:`vfmav.sectors`)."""
@@ -340,6 +362,8 @@ class Guidance:
         self.progress_from_m = -math.inf
         self.progress_seen = False
         self.obstacle_side = "none"
+        self.detour_m = 0.0
+        self.detour_side = "none"
         self.sector_map.reset()
         self.traffic_sides.reset()
         if self.tracker is not None:
@@ -400,6 +424,50 @@ class Guidance:
             return ref
         curvature = ref.yaw_rate_rad_s / ref.speed_m_s
         return law.ReferencePoint(ref.x_m, ref.y_m, ref.heading_rad, cap, curvature * cap, 0.0)
+
+    def _detour(
+        self,
+        t_s: float,
+        dt_s: float,
+        state: law.VehicleState,
+        ref: law.ReferencePoint,
+        points: Sequence[tuple[float, float]],
+        av: AvoidanceParams,
+    ) -> float:
+        """``avoidance.detour_max_m``: the offset from the path (m, positive right) of the line
+        the law follows this step (:func:`vfmav.obstacle.detour`), from the points seen from
+        ``state`` (its reported heading: the points' bearings are from the nose). Every point
+        in range, ahead of the reference or within the clearance behind it, is to stay
+        ``2 d_saf`` from that line (where the paper's push ends); the side is kept while the
+        path stays closed and :data:`SIDE_MEMORY_S` after. The line moves out at once and back
+        at :data:`DETOUR_RETURN_M_S`."""
+        clearance = 2.0 * av.d_saf_m
+        if points:
+            p = np.asarray(points, float)
+            p = p[p[:, 0] <= av.range_m]
+            a = state.heading_rad + p[:, 1]
+            px = state.x_m - ref.x_m + p[:, 0] * np.cos(a)
+            py = state.y_m - ref.y_m + p[:, 0] * np.sin(a)
+            ch, sh = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
+            near = (py * ch - px * sh)[px * ch + py * sh >= -clearance]
+            self.detour_nearest_m = float(p[:, 0].min()) if len(p) else math.inf
+        else:  # nothing seen
+
+            near = np.empty(0)
+            self.detour_nearest_m = math.inf
+        target, side = obstacle.detour(near, clearance, av.detour_max_m, self.detour_side)
+        if side != "none":
+            self.detour_side, self.detour_seen_t = side, t_s
+        elif t_s - self.detour_seen_t > SIDE_MEMORY_S:
+            self.detour_side = "none"
+        cur = self.detour_m
+        if abs(target) >= abs(cur) and target * cur >= 0.0:
+            cur = target
+        else:
+            step = DETOUR_RETURN_M_S * dt_s
+            cur += min(max(target - cur, -step), step)
+        self.detour_m = cur
+        return cur
 
     def _brake(
         self,
@@ -499,6 +567,7 @@ class Guidance:
                 fused = [p for s in sectors for p in sector_points(s)]
             obstacle_points = [*obstacle_points, *fused]
         traffic = self._traffic(t_s, state, tracks) if tracks else NO_TRAFFIC
+        nose = state  # the points' bearings are from its heading
         state = self.over_ground(state, dt)
         # trajectory: Sr(t); path: the closest point (paper Sec. 3.3)
         traj = sc.trajectory
@@ -521,6 +590,15 @@ class Guidance:
                 if follow:
                     law_ref = self.held(law_ref, state)
         prev = self.previous_speed_m_s
+        av = sc.avoidance
+        detouring = (
+            self.law == "vf" and g.form == "autopilot" and av is not None and av.detour_max_m > 0
+        )
+        if detouring:
+            # the detour: the spring pulls to a line beside the path, clear of what is seen,
+            # in place of the paper's lateral push
+            assert av is not None
+            law_ref = beside(law_ref, self._detour(t_s, dt, nose, ref, obstacle_points, av))
         if self.law == "vf":
             # past the end of an open path a car that cannot pivot does not creep round to
             # come back to it (a loop of some metres for an overshoot of tens of cm): it stops
@@ -531,7 +609,7 @@ class Guidance:
                 gains,
                 dt,
                 self.limits,
-                obstacle_points,
+                () if detouring else obstacle_points,
                 sc.avoidance,
                 prev,
                 self.speed_state_m_s,
@@ -539,6 +617,14 @@ class Guidance:
                 self.obstacle_side,
                 (traffic.north, traffic.east),
             )
+            if detouring and self.detour_side != "none":
+                # the detour's account of its push: how far off the path it goes, and where
+                cmd = dataclasses.replace(
+                    cmd,
+                    obstacle=ObstacleForce(
+                        self.detour_side, abs(self.detour_m), 0.0, self.detour_nearest_m, 0.0, 0.0
+                    ),
+                )
             if cmd.obstacle is not None and cmd.obstacle.side != "none":
                 self.obstacle_side = cmd.obstacle.side
                 self.obstacle_seen_t = t_s
@@ -549,6 +635,9 @@ class Guidance:
             if not self.creep_s:
                 self.creep_from_m = match.s_m  # where on the path a creep starts
             self.creep_s = self.creep_s + dt if cmd.creep_side else 0.0
+            if self.detour_m != 0.0 and cmd.speed_m_s > ref.speed_m_s:
+                # no faster than the path's speed while off it round an obstacle
+                cmd = dataclasses.replace(cmd, speed_m_s=max(ref.speed_m_s, 0.0))
             if self.blocked is not None:
                 cmd = law.brake(cmd)
             elif sc.avoidance is not None and g.form == "autopilot":

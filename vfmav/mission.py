@@ -381,6 +381,10 @@ class AvoidanceSpec:
     scanner: ScannerSpec = ScannerSpec()
     width_m: float = num(1.5, 0.0, 1e3)
     stop_margin_m: float = num(1.0, 0.0, 1e3)
+    detour_max_m: float = num(0.0, 0.0, 1e3)
+    """The autopilot form's detour: where what is seen closes the path, the spring pulls to
+    the nearest open line beside it, at most this far off (m), instead of the paper's lateral
+    push; 0 = the paper's term. See :func:`vfmav.obstacle.detour`."""
     sector_memory_s: float = num(3.0, 0.0, 600.0)
     """Sector readings (DISTANCE_SENSOR) are fused over this long (:mod:`vfmav.sectors`):
     each reading's arc, minus what the other recent readings saw free. 0 = each reading

@@ -38,6 +38,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from vfmav.types import ObstacleForce
 
 
@@ -45,13 +48,17 @@ from vfmav.types import ObstacleForce
 class AvoidanceParams:
     """k_o: repulsion constant (1/s^2, >> k). d_saf_m: allowed clearance (m).
     range_m: detection radius R_d (m). width_m: the corridor ahead that must stay free (the
-    vehicle's width and a margin, m); stop_margin_m: the free distance left when stopped (m)."""
+    vehicle's width and a margin, m); stop_margin_m: the free distance left when stopped (m).
+    detour_max_m: see :func:`detour`."""
 
     k_o: float = 10.0
     d_saf_m: float = 5.0
     range_m: float = 200.0
     width_m: float = 1.5
     stop_margin_m: float = 1.0
+    detour_max_m: float = 0.0
+    """The detour (:func:`detour`) goes at most this far off the path; 0: no detour, the
+    paper's term."""
 
 
 SIDE_HYSTERESIS_RAD = math.radians(10.0)
@@ -158,6 +165,48 @@ def _repulsion(
     if push <= 0.0:
         return ObstacleForce(side, 0.0, 0.0, nearest, th_ol, th_or)
     return ObstacleForce(side, push, sign * params.k_o * push, nearest, th_ol, th_or)
+
+
+def detour(
+    lateral_m: npt.ArrayLike,
+    clearance_m: float,
+    max_m: float,
+    side: Side = "none",
+    prefer: Side = "none",
+) -> tuple[float, Side]:
+    """The line to follow beside the path so that every point keeps ``clearance_m`` from it:
+    the detour's offset from the path (m, positive right) and the side it passes on.
+
+    ``lateral_m`` are the points' offsets from the path (positive right), of those ahead of
+    the vehicle and beside it. Each point closes the band of lines within
+    ``clearance_m`` of it; where the path itself is closed, the detour is the nearest open
+    line on ``side`` (kept from the steps before), or, at first sight, on the side whose open
+    line is nearer (``prefer`` when both are as near, else the side away from the points'
+    mean). It goes at most ``max_m`` off the path: an obstacle wider than that (a wall) is
+    met on that line, where the brake stops the vehicle before it. Offset 0 and side "none"
+    when the path is open."""
+    lat = np.sort(np.asarray(lateral_m, float))
+    if lat.size == 0:
+        return 0.0, "none"
+    reach = np.maximum.accumulate(lat + clearance_m)  # the run's upper end so far
+    starts = np.flatnonzero(np.concatenate(([True], lat[1:] - clearance_m > reach[:-1])))
+    # the run that closes the path, if one does: the last run starting below 0
+    i = int(np.searchsorted(lat[starts] - clearance_m, 0.0, side="left")) - 1
+    if i < 0:
+        return 0.0, "none"
+    end = starts[i + 1] - 1 if i + 1 < len(starts) else len(lat) - 1
+    lo, hi = float(lat[starts[i]] - clearance_m), float(reach[end])
+    if not hi > 0.0:
+        return 0.0, "none"
+    if side == "none":
+        if abs(-lo - hi) > 1e-9:
+            side = "left" if -lo < hi else "right"
+        elif prefer != "none":
+            side = prefer
+        else:
+            side = "left" if float(lat.mean()) >= 0.0 else "right"
+    offset = max(lo, -max_m) if side == "left" else min(hi, max_m)
+    return offset, side
 
 
 def safe_speed(free_m: float, decel_m_s2: float, lag_s: float, margin_m: float) -> float:
