@@ -231,6 +231,18 @@ MUTATIONS: list[tuple[str, str, str, str]] = [
         "keep = 0",
     ),
     (
+        "detour-lateral-sign",
+        "vfmav/guidance.py",
+        "near = (py * ch - px * sh)[",
+        "near = (px * sh - py * ch)[",
+    ),
+    (
+        "detour-speed-cap-dropped",
+        "vfmav/guidance.py",
+        "if self.detour_m != 0.0 and cmd.speed_m_s > ref.speed_m_s:",
+        "if False:",
+    ),
+    (
         "signing-accepts-unsigned",
         "vfmav/mavlink/signing.py",
         "st.allow_unsigned_callback = None",

@@ -452,7 +452,6 @@ class Guidance:
             near = (py * ch - px * sh)[px * ch + py * sh >= -clearance]
             self.detour_nearest_m = float(p[:, 0].min()) if len(p) else math.inf
         else:  # nothing seen
-
             near = np.empty(0)
             self.detour_nearest_m = math.inf
         target, side = obstacle.detour(near, clearance, av.detour_max_m, self.detour_side)
