@@ -495,6 +495,18 @@ ROWS = [
     Bad("c_negative", BASE + "guidance: {c: -2*sqrt(0.1)}\n", "guidance.c", "must be > 0"),
     Bad("k_o_zero", BASE + "avoidance: {k_o: 0}\n", "avoidance.k_o", "must be > 0 (got 0)"),
     Bad("k_o_negative", BASE + "avoidance: {k_o: -10}\n", "avoidance.k_o", "must be > 0"),
+    Bad(
+        "detour_negative",
+        BASE + "avoidance: {detour_max_m: -1}\n",
+        "avoidance.detour_max_m",
+        "must be >= 0 (got -1)",
+    ),
+    Bad(
+        "detour_paper_form",
+        BASE + "guidance: {form: paper}\navoidance: {detour_max_m: 10}\n",
+        "avoidance.detour_max_m",
+        "needs guidance.form: autopilot",
+    ),
     # -- eq. 16: without Fc the circle's steady offset needs k > omega_r^2 ----------------
     Bad(
         "eq16_trajectory",

@@ -921,6 +921,11 @@ def _check(m: Mission, loader: _Loader) -> None:
             f"must be usable as a file name (not empty, no / or \\, no control characters, "
             f"not starting with .), got {name!r}",
         )
+    if m.avoidance.detour_max_m > 0.0 and m.guidance.form == "paper":
+        raise loader.fail(
+            "avoidance.detour_max_m",
+            "needs guidance.form: autopilot (the paper's form keeps the paper's push)",
+        )
     ref = m.reference
     if ref.mode == "trajectory" and ref.shape != "curve":
         raise loader.fail("reference.shape", "a trajectory must be a curve (give segments)")
