@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sitl_harness import ROOT, cli, layout
+from test_sectors import LAYOUTS
 
 from vfmav import guidance, law, mission, sim
 from vfmav.obstacle import detour
@@ -147,3 +148,21 @@ def test_the_car_passes_the_circle_then_stops_before_the_wall(tmp_path: Path) ->
     # THEN it never gets past the circle: swung off and braked to a creep, it is stopped by
     # the trap rule in front of it
     assert p.returncode in (4, 5) and px.max() < 70.0
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("name", list(LAYOUTS))
+def test_the_layouts_a_user_will_have_are_passed_on_the_detour_too(
+    name: str, tmp_path: Path
+) -> None:
+    # GIVEN the layouts of test_sectors through the built-in SITL's ArduPilot-style sectors,
+    # each reading as its 45-degree arc, and the detour (at most 20 m off the path)
+    path = layout(tmp_path, LAYOUTS[name], detour_max_m=20)
+    r = cli("demo", str(path), "--lockstep", "--json")
+    # THEN each is passed as the paper's push passes it: no collision, clear by d_saf, never
+    # blocked or stopped creeping, and on track at the end
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    assert out["collisions"] == 0 and out["min_obstacle_clearance_m"] > 3.0
+    assert out["blocked_at_s"] is None and "CREEP STOPPED" not in r.stderr
+    assert out["on_track"] and out["final_tracking_error_m"] < 1.0
