@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -960,6 +960,34 @@ def _param_name(raw: Any) -> str:
     return str(raw).rstrip("\x00").strip()
 
 
+def _turned(o: Any, x0: float, y0: float, turn_rad: float) -> Any:
+    """A mission's obstacle entry turned by ``turn_rad`` (clockwise, NED) about (x0, y0)."""
+    c, s = math.cos(turn_rad), math.sin(turn_rad)
+
+    def at(p: Sequence[float]) -> tuple[float, float]:
+        dx, dy = p[0] - x0, p[1] - y0
+        return (x0 + c * dx - s * dy, y0 + s * dx + c * dy)
+
+    if o.circle is not None:
+        vn, ve = o.circle.velocity_m_s
+        moved = replace(
+            o.circle,
+            centre_m=at(o.circle.centre_m),
+            velocity_m_s=(c * vn - s * ve, s * vn + c * ve),
+        )
+        return replace(o, circle=moved)
+    if o.polygon is not None:
+        return replace(
+            o, polygon=replace(o.polygon, vertices_m=tuple(at(p) for p in o.polygon.vertices_m))
+        )
+    if o.inclusion is not None:
+        return replace(
+            o,
+            inclusion=replace(o.inclusion, vertices_m=tuple(at(p) for p in o.inclusion.vertices_m)),
+        )
+    return o
+
+
 def config_from(
     mission: Any,
     home: Home | None = None,
@@ -978,14 +1006,22 @@ def config_from(
         math.radians(yaw_deg) if yaw_deg is not None else v.start.heading_rad,
         v.start.speed_m_s,
     )
+    obstacles = mission.obstacles
+    estimate = build_estimate(mission)
+    if mission.service.anchor == "start":
+        # the service puts the mission where the vehicle reports itself at the start, turned
+        # by the heading it reports (the truth plus the estimate's bias): its obstacles are
+        # there too, as `make real` uploads a real autopilot's fence from its estimate
+        turn = start.heading_rad + estimate.heading_bias_rad - v.start.heading_rad
+        obstacles = tuple(_turned(o, v.start.x_m, v.start.y_m, turn) for o in obstacles)
     return VehicleConfig(
         vehicle=build_vehicle(mission),
         start=start,
-        world=World(obstacles_from(mission.obstacles)),
+        world=World(obstacles_from(obstacles)),
         home=home or mission_home(mission),
         distance_sensors=s.distance_sensors,
         scan=s.obstacle_distance,
-        estimate=build_estimate(mission),
+        estimate=estimate,
         guided_timeout_s=s.guided_timeout_s,
         physics_rate_hz=s.physics_rate_hz,
         seed=s.seed,

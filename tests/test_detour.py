@@ -166,3 +166,37 @@ def test_the_layouts_a_user_will_have_are_passed_on_the_detour_too(
     assert out["collisions"] == 0 and out["min_obstacle_clearance_m"] > 3.0
     assert out["blocked_at_s"] is None and "CREEP STOPPED" not in r.stderr
     assert out["on_track"] and out["final_tracking_error_m"] < 1.0
+
+
+# -- the built-in SITL places an anchored mission's obstacles as make real places the fence -----
+def test_an_anchored_missions_obstacles_turn_with_the_heading_the_vehicle_reports(
+    tmp_path: Path,
+) -> None:
+    from sitl.autopilot import config_from
+    from vfmav.world import Circle, Inclusion
+
+    obstacles: list[dict[str, object]] = [
+        {"circle": {"centre_m": [10, 0], "radius_m": 1, "velocity_m_s": [1, 0]}},
+        {"inclusion": {"vertices_m": [[-5, -5], [20, -5], [20, 5], [-5, 5]]}},
+    ]
+    m = mission.load(layout(tmp_path, obstacles))  # the car preset: heading bias 1 degree
+    bias = guidance.build_estimate(m).heading_bias_rad
+    assert bias == pytest.approx(math.radians(1.0))
+    # GIVEN the mission anchored at the start, the vehicle put down facing east (90 degrees)
+    anchored = mission.load(layout(tmp_path, obstacles), ["service.anchor=start"])
+    world = config_from(anchored, yaw_deg=90.0).world
+    circle, fence = world.obstacles
+    assert isinstance(circle, Circle) and isinstance(fence, Inclusion)
+    # THEN its obstacles are where the service will put the mission: turned about the start
+    # by the heading it reports there (90 degrees and the bias, clockwise in NED)
+    turn = math.pi / 2.0 + bias
+    assert (circle.centre_x_m, circle.centre_y_m) == pytest.approx(
+        (10.0 * math.cos(turn), 10.0 * math.sin(turn))
+    )
+    assert (circle.velocity_n_m_s, circle.velocity_e_m_s) == pytest.approx(
+        (math.cos(turn), math.sin(turn))
+    )
+    assert fence.polygon.contains(-1.0, 15.0) and not fence.polygon.contains(15.0, 1.0)
+    # AND unanchored, the mission's coordinates are the SITL's own
+    plain = config_from(m, yaw_deg=90.0).world.obstacles[0]
+    assert isinstance(plain, Circle) and (plain.centre_x_m, plain.centre_y_m) == (10.0, 0.0)

@@ -253,7 +253,7 @@ def test_a_mission_into_a_wall_ends_blocked_without_hitting_anything(name: str) 
     assert m["collisions"] == 0 and m["min_obstacle_clearance_m"] > 0.0
     assert "NOT FOLLOWING" not in err
     # BLOCKED (exit 5): the car goes round the circle on its detour and the brake stops it
-    # before the wall (t = 33.8 s of 50 on this VM); on a loaded machine the lockstep's
+    # before the wall (t = 33.5 s of 50 on this VM); on a loaded machine the lockstep's
     # waits can time out, the timing shifts and the run may end off track first (exit 4):
     # never a normal end, never a collision
     assert code in (4, 5), err[-2000:]
