@@ -206,3 +206,26 @@ def test_the_service_keeps_a_bounded_log_and_streams_every_step_under_out(
     assert float(rows[-1][0]) == pytest.approx(svc.log.rows[-1][0], abs=1e-5)
     assert any("metrics over the last" in r.getMessage() for r in caplog.records)
     assert m["duration_s"] == pytest.approx(svc.log.kept_s(), abs=1e-9)
+
+
+def test_the_status_line_reads_the_errors_of_the_last_row() -> None:
+    from vfmav.law import VehicleState
+    from vfmav.mavlink.link import endpoint
+    from vfmav.service import GuidanceService, Options
+
+    # GIVEN a service whose last run-log row is of a vehicle 2 m beside its line, with an
+    # obstacle 7.5 m away (the columns after the errors: clearance, then other vehicles' force)
+    sc = guidance.build(mission.load(config("paper_line")))
+    svc = GuidanceService(sc, endpoint("tcp:127.0.0.1:9"), Options())
+    g = guidance.Guidance(sc)
+    ref = sc.path.cursor().closest(sc.start.x_m, sc.start.y_m).reference()
+    h = ref.heading_rad
+    state = VehicleState(ref.x_m - 2.0 * math.sin(h), ref.y_m + 2.0 * math.cos(h), h, 20.0)
+    step = g.step(0.0, state)
+    svc.log.append(0.0, state, step, 7.5)
+    row = svc.log.rows[-1]
+    tracking = row[COLUMNS.index("tracking_error_m")]
+    assert abs(row[COLUMNS.index("cross_track_m")]) == pytest.approx(2.0, abs=1e-6)
+    # THEN the status line says those errors, not the columns beside them
+    line = svc.status_line()
+    assert f"tracking {tracking:.2f} m, cross-track 2.00 m" in line, line

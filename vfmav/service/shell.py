@@ -42,7 +42,7 @@ from vfmav.mavlink.autopilot import (
 from vfmav.mavlink.link import Endpoint, Peer
 from vfmav.mavlink.missions import MissionClient, MissionError
 from vfmav.mavlink.telemetry import Telemetry
-from vfmav.runlog import RunLog
+from vfmav.runlog import COLUMNS, RunLog
 from vfmav.service.core import (
     Action,
     Command,
@@ -57,6 +57,9 @@ from vfmav.service.core import (
 from vfmav.types import Limits
 
 log = logging.getLogger(__name__)
+_TRACKING = COLUMNS.index("tracking_error_m")
+_CROSS_TRACK = COLUMNS.index("cross_track_m")
+"""Where the status line reads the last run-log row's errors."""
 mav = mc.mav
 HEARTBEAT_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 1.0
@@ -599,9 +602,10 @@ class GuidanceService:
             age = self._wall_clock() - core.last_pose_wall
             link = f"pose age {age:.2f} s, {100 * core.pose_loss:.0f}% poses missing"
         rows = self.log.rows
-        err = (
-            f"tracking {rows[-1][-3]:.2f} m, cross-track {abs(rows[-1][-2]):.2f} m" if rows else "-"
-        )
+        err = "-"
+        if rows:
+            last = rows[-1]
+            err = f"tracking {last[_TRACKING]:.2f} m, cross-track {abs(last[_CROSS_TRACK]):.2f} m"
         near = core.nearest_m
         obs = f"nearest obstacle {near:.1f} m" if math.isfinite(near) else "no obstacle seen"
         unknown = sum(p.stats.by_reason.get("unknown_id", 0) for p in self.parsers.values())
