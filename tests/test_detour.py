@@ -43,8 +43,10 @@ def test_a_closed_path_goes_to_the_nearer_open_line_and_keeps_its_side() -> None
     assert detour([-3.5, 9.5], 6.0, 20.0) == (pytest.approx(2.5), "right")
 
 
-def test_as_near_either_way_it_takes_the_preferred_side_else_the_one_away_from_the_points() -> None:
-    assert detour([2.0, -2.0], 6.0, 20.0, prefer="right") == (pytest.approx(8.0), "right")
+def test_as_near_either_way_it_takes_the_side_away_from_the_points() -> None:
+    # lines 8 m either side are as near: it goes away from the points' mean (on the path:
+    # left; a little left of it: right)
+    assert detour([-2.0, 2.0, -0.5], 6.0, 20.0) == (pytest.approx(8.0), "right")
     assert detour([2.0, -2.0], 6.0, 20.0) == (pytest.approx(-8.0), "left")
     # a wall across the path, wider than the detour may go: held at its bound
     wall = np.arange(-30.0, 31.0)

@@ -324,7 +324,6 @@ class Guidance:
         self.detour_m = 0.0  # the detour's offset from the path (m, positive right)
         self.detour_side: Side = "none"  # the side the detour passes on
         self.detour_seen_t = -math.inf  # when the path was last closed
-        self.detour_nearest_m = math.inf  # the nearest point the detour saw
         av = scenario.mission.avoidance
         self.sector_map = SectorMap(av.sector_memory_s, scenario.scanner.range_m, av.sector_free)
         """The sector readings fused over time (:mod:`vfmav.sectors`)."""
@@ -433,14 +432,14 @@ class Guidance:
         ref: law.ReferencePoint,
         points: Sequence[tuple[float, float]],
         av: AvoidanceParams,
-    ) -> float:
+    ) -> tuple[float, float]:
         """``avoidance.detour_max_m``: the offset from the path (m, positive right) of the line
-        the law follows this step (:func:`vfmav.obstacle.detour`), from the points seen from
-        ``state`` (its reported heading: the points' bearings are from the nose). Every point
-        in range, ahead of the reference or within the clearance behind it, is to stay
-        ``2 d_saf`` from that line (where the paper's push ends); the side is kept while the
-        path stays closed and :data:`SIDE_MEMORY_S` after. The line moves out at once and back
-        at :data:`DETOUR_RETURN_M_S`."""
+        the law follows this step (:func:`vfmav.obstacle.detour`), and the nearest point in
+        range (m), from the points seen from ``state`` (its reported heading: the points'
+        bearings are from the nose). Every point in range, ahead of the reference or within
+        the clearance behind it, is to stay ``2 d_saf`` from that line (where the paper's push
+        ends); the side is kept while the path stays closed and :data:`SIDE_MEMORY_S` after.
+        The line moves out at once and back at :data:`DETOUR_RETURN_M_S`."""
         clearance = 2.0 * av.d_saf_m
         if points:
             p = np.asarray(points, float)
@@ -450,10 +449,9 @@ class Guidance:
             py = state.y_m - ref.y_m + p[:, 0] * np.sin(a)
             ch, sh = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
             near = (py * ch - px * sh)[px * ch + py * sh >= -clearance]
-            self.detour_nearest_m = float(p[:, 0].min()) if len(p) else math.inf
+            nearest = float(p[:, 0].min()) if len(p) else math.inf
         else:  # nothing seen
-            near = np.empty(0)
-            self.detour_nearest_m = math.inf
+            near, nearest = np.empty(0), math.inf
         target, side = obstacle.detour(near, clearance, av.detour_max_m, self.detour_side)
         if side != "none":
             self.detour_side, self.detour_seen_t = side, t_s
@@ -466,7 +464,7 @@ class Guidance:
             step = DETOUR_RETURN_M_S * dt_s
             cur += min(max(target - cur, -step), step)
         self.detour_m = cur
-        return cur
+        return cur, nearest
 
     def _brake(
         self,
@@ -593,11 +591,13 @@ class Guidance:
         detouring = (
             self.law == "vf" and g.form == "autopilot" and av is not None and av.detour_max_m > 0
         )
+        nearest = math.inf
         if detouring:
             # the detour: the spring pulls to a line beside the path, clear of what is seen,
             # in place of the paper's lateral push
             assert av is not None
-            law_ref = beside(law_ref, self._detour(t_s, dt, nose, ref, obstacle_points, av))
+            offset, nearest = self._detour(t_s, dt, nose, ref, obstacle_points, av)
+            law_ref = beside(law_ref, offset)
         if self.law == "vf":
             # past the end of an open path a car that cannot pivot does not creep round to
             # come back to it (a loop of some metres for an overshoot of tens of cm): it stops
@@ -621,7 +621,7 @@ class Guidance:
                 cmd = dataclasses.replace(
                     cmd,
                     obstacle=ObstacleForce(
-                        self.detour_side, abs(self.detour_m), 0.0, self.detour_nearest_m, 0.0, 0.0
+                        self.detour_side, abs(self.detour_m), 0.0, nearest, 0.0, 0.0
                     ),
                 )
             if cmd.obstacle is not None and cmd.obstacle.side != "none":

@@ -172,19 +172,17 @@ def detour(
     clearance_m: float,
     max_m: float,
     side: Side = "none",
-    prefer: Side = "none",
 ) -> tuple[float, Side]:
     """The line to follow beside the path so that every point keeps ``clearance_m`` from it:
     the detour's offset from the path (m, positive right) and the side it passes on.
 
     ``lateral_m`` are the points' offsets from the path (positive right), of those ahead of
-    the vehicle and beside it. Each point closes the band of lines within
-    ``clearance_m`` of it; where the path itself is closed, the detour is the nearest open
-    line on ``side`` (kept from the steps before), or, at first sight, on the side whose open
-    line is nearer (``prefer`` when both are as near, else the side away from the points'
-    mean). It goes at most ``max_m`` off the path: an obstacle wider than that (a wall) is
-    met on that line, where the brake stops the vehicle before it. Offset 0 and side "none"
-    when the path is open."""
+    the vehicle and beside it. Each point closes the band of lines within ``clearance_m`` of
+    it; where the path itself is closed, the detour is the nearest open line on ``side``
+    (kept from the steps before), or, at first sight, on the side whose open line is nearer
+    (when both are as near, the side away from the points' mean). It goes at most ``max_m``
+    off the path: an obstacle wider than that (a wall) is met on that line, where the brake
+    stops the vehicle before it. Offset 0 and side "none" when the path is open."""
     lat = np.sort(np.asarray(lateral_m, float))
     if lat.size == 0:
         return 0.0, "none"
@@ -201,8 +199,6 @@ def detour(
     if side == "none":
         if abs(-lo - hi) > 1e-9:
             side = "left" if -lo < hi else "right"
-        elif prefer != "none":
-            side = prefer
         else:
             side = "left" if float(lat.mean()) >= 0.0 else "right"
     offset = max(lo, -max_m) if side == "left" else min(hi, max_m)
