@@ -220,7 +220,12 @@ class Booted:
 
 
 def start_sitl(
-    v: Vehicle, root: Path, scratch: Path, speedup: float, proximity: bool = False
+    v: Vehicle,
+    root: Path,
+    scratch: Path,
+    speedup: float,
+    proximity: bool = False,
+    px4_seed: int | None = None,
 ) -> Booted:
     if v.autopilot == "ardupilot":
         extra = {"LOG_DISARMED": 1.0, **(FENCE_PARAMS if proximity else {})}  # see REAL-SITL.md
@@ -250,6 +255,7 @@ def start_sitl(
         "PX4_SIMULATOR": "sihsim",
         "PX4_SIM_MODEL": v.model,
         "PX4_SIM_SPEED_FACTOR": f"{speedup:g}",
+        **({PX4_SEED_VAR: str(px4_seed)} if px4_seed is not None else {}),
     }
     cmd = [str(build / "bin/px4"), "-d", str(build / "etc"), "-w", str(scratch / "rootfs")]
     proc = PROCS.start(cmd, scratch, scratch / "sitl.log", env)
@@ -329,12 +335,17 @@ def wait_until_armable(
 
 @contextlib.contextmanager
 def booted(
-    v: Vehicle, root: Path, speedup: float, prepare: Callable[[Any], None] | None = None
+    v: Vehicle,
+    root: Path,
+    speedup: float,
+    prepare: Callable[[Any], None] | None = None,
+    px4_seed: int | None = None,
 ) -> Iterator[tuple[Booted, Any]]:
     """A fresh SITL, ready to arm; with ``prepare`` (the obstacle runs), with the proximity
-    sensor and ``prepare`` called once the estimator is ready, before arming."""
+    sensor and ``prepare`` called once the estimator is ready, before arming; with
+    ``px4_seed``, PX4's SIH noise drawn from that seed (see :data:`PX4_SEED_VAR`)."""
     scratch = Path(tempfile.mkdtemp(prefix=f"vfmav-real-{v.key}-"))
-    b = start_sitl(v, root, scratch, speedup, proximity=prepare is not None)
+    b = start_sitl(v, root, scratch, speedup, prepare is not None, px4_seed)
     try:
         t0 = time.monotonic()
         m = link(b.harness_conn)
@@ -724,7 +735,7 @@ def fly_model(v: Vehicle, name: str, out_root: Path, out: Path) -> Row:
     return seed_median(row, seeds)
 
 
-def seed_median(row: Row, seeds: Sequence[Row]) -> Row:
+def seed_median(row: Row, seeds: Sequence[Row], numbers: Sequence[int] = MODEL_SEEDS) -> Row:
     """``row`` with each figure the median of the seeds' runs (a settling time only if every
     seed settled: a median of those that did would flatter the model), their exit statuses
     (one, when they agree; else each with its count, in the note too), and the range of peak
@@ -751,7 +762,7 @@ def seed_median(row: Row, seeds: Sequence[Row]) -> Row:
     rmss = [s.rms_m for s in seeds if s.rms_m is not None]
     if peaks and rmss:
         notes.append(
-            f"seeds {MODEL_SEEDS[0]}-{MODEL_SEEDS[-1]}: peak {min(peaks):.3f}-{max(peaks):.3f}, "
+            f"seeds {seed_list(numbers)}: peak {min(peaks):.3f}-{max(peaks):.3f}, "
             f"RMS {min(rmss):.3f}-{max(rmss):.3f} m"
         )
     row.note = "; ".join(notes)
@@ -1233,6 +1244,94 @@ def summary(row: Row, fenced: bool) -> str:
     )
 
 
+PX4_SEED_VAR = "PX4_SIH_SEED"
+"""The environment variable a PX4 tree patched with benchmarks/px4_sih_seed.patch seeds its
+SIH noise from (stock PX4 seeds it with the constant 1234, so every boot draws from one
+sequence and its runs are a few draws, each repeated)."""
+
+
+def fly_vf_seeds(
+    v: Vehicle, name: str, root: Path, out: Path, speedup: float, seeds: Sequence[int]
+) -> Row:
+    """VF on PX4 once per SIH noise seed, each its own boot: the row is each figure's median
+    (as the model's over its seeds), the range and any failed seed in its note."""
+    row = Row(v.key, name, f"VF, median of {len(seeds)} PX4 noise seeds")
+    flown: list[tuple[int, Row]] = []
+    notes: list[str] = []
+    t0 = time.monotonic()
+    for seed in seeds:
+        try:
+            with booted(v, root, speedup, px4_seed=seed) as (b, m):
+                cap = raise_speed_cap(v, name, m)
+                m.close()  # the port is the service's now
+                one = fly_vfmav(v, name, "vf", b, out / f"seed_{seed}", speedup)
+        except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+            notes.append(f"seed {seed}: {str(exc)[:60]}")
+            say(f"    {notes[-1]}")
+            continue
+        say(f"    seed {seed}: {summary(one, False)}")
+        if one.peak_m is None:
+            notes.append(f"seed {seed}: {one.note or 'no figures'}"[:80])
+            continue
+        if cap and cap not in notes:
+            notes.insert(0, cap)
+        row.warnings = sorted({*row.warnings, *one.warnings})
+        flown.append((seed, one))
+    row.wall_s = time.monotonic() - t0
+    if flown:
+        row = seed_median(row, [r for _, r in flown], [n for n, _ in flown])
+    row.note = "; ".join(x for x in (row.note, *notes) if x)
+    return row
+
+
+def seed_list(numbers: Sequence[int]) -> str:
+    """``1-8`` for a run of seeds, else ``11, 13, 14``."""
+    if len(numbers) > 1 and list(numbers) == list(range(numbers[0], numbers[-1] + 1)):
+        return f"{numbers[0]}-{numbers[-1]}"
+    return ", ".join(str(n) for n in numbers)
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``13-18,21`` -> (13, ..., 18, 21); ValueError naming the bad part."""
+    out: list[int] = []
+    for part in filter(None, (x.strip() for x in text.split(","))):
+        lo, sep, hi = part.partition("-")
+        try:
+            first, last = int(lo), int(hi if sep else lo)
+        except ValueError:
+            raise ValueError(f"--px4-seeds: {part!r} is not a seed or a range N-M") from None
+        if first < 0 or last < first:
+            raise ValueError(f"--px4-seeds: {part!r} is not a range of seeds from low to high")
+        out += range(first, last + 1)
+    if not out:
+        raise ValueError("--px4-seeds: no seed given")
+    return tuple(dict.fromkeys(out))
+
+
+def px4_reads_seed(root: Path) -> bool:
+    """Whether the PX4 build under ``root`` was patched to read :data:`PX4_SEED_VAR`."""
+    binary = root / "build/px4_sitl_default/bin/px4"
+    try:
+        return PX4_SEED_VAR.encode() in binary.read_bytes()
+    except OSError:
+        return False
+
+
+def against_real(model: Row, rows: Sequence[Row]) -> str:
+    """The model row's peak and RMS against the VF row of the same vehicle and mission."""
+    for real in rows:
+        if (real.vehicle, real.mission) != (model.vehicle, model.mission):
+            continue
+        if real.method != "VF" and not real.method.startswith("VF, median of"):
+            continue  # the plain VF run (or its seeds' median), not NLGL, tuned, yaw-rate form
+        if real.peak_m and real.rms_m and model.peak_m is not None and model.rms_m is not None:
+            return (
+                f"against the real {real.method}: {model.peak_m / real.peak_m - 1:+.0%} / "
+                f"{model.rms_m / real.rms_m - 1:+.0%}"
+            )
+    return ""
+
+
 def plan(v: Vehicle) -> list[tuple[str, str]]:
     """(mission, method) of one vehicle: VF and NLGL on each mission, AUTO on the paths;
     on PX4 also VF in ArduPilot's yaw-rate form, which PX4's rover ignores (the monitor's
@@ -1262,7 +1361,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="identify,vf,nlgl,model,tuned,auto5,auto20,vf-yaw-rate,vf-noavoid,model-noavoid",
         help="comma-separated",
     )
+    p.add_argument(
+        "--px4-seeds",
+        default="",
+        help="fly PX4's VF runs once per SIH noise seed (e.g. 13-18,21-28), the row their\n"
+        "median; needs a PX4 tree patched with benchmarks/px4_sih_seed.patch",
+    )
     args = p.parse_args(argv)
+    try:
+        px4_seeds = parse_seeds(args.px4_seeds) if args.px4_seeds else ()
+    except ValueError as exc:
+        say(f"error: {exc}")
+        return 2
     roots = {"ardupilot": os.environ.get("ARDUPILOT_ROOT"), "px4": os.environ.get("PX4_ROOT")}
     for kind, var in (("ardupilot", "ARDUPILOT_ROOT"), ("px4", "PX4_ROOT")):
         if not roots[kind]:
@@ -1279,6 +1389,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not jobs:
         say("nothing to fly")
         return 0
+    px4_root = Path(os.path.expanduser(roots["px4"] or ""))
+    if px4_seeds and any(v.autopilot == "px4" for v, _, _ in jobs) and not px4_reads_seed(px4_root):
+        say(
+            f"error: --px4-seeds: the PX4 build in {px4_root} does not read {PX4_SEED_VAR}: "
+            "apply benchmarks/px4_sih_seed.patch to it (git apply) and rebuild"
+        )
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
     started = time.monotonic()
@@ -1304,11 +1421,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             try:
                 if meth == "model" and not fenced:
                     row = fly_model(v, name, args.out, run_dir)
+                    row.note = "; ".join(x for x in (row.note, against_real(row, rows)) if x)
                     rows.append(row)
                     say(f"    peak {_f(row.peak_m)} m, RMS {_f(row.rms_m)} m{_noted(row)}")
                     continue
                 if meth.startswith("model"):
                     row = fly_model_obstacles(v, name, meth, run_dir)
+                    rows.append(row)
+                    say(f"    {summary(row, fenced)}")
+                    continue
+                if meth == "vf" and v.autopilot == "px4" and px4_seeds and not fenced:
+                    row = fly_vf_seeds(v, name, root, run_dir, args.speedup, px4_seeds)
                     rows.append(row)
                     say(f"    {summary(row, fenced)}")
                     continue
