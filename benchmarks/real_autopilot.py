@@ -1285,10 +1285,14 @@ def fly_vf_seeds(
 
 
 def seed_list(numbers: Sequence[int]) -> str:
-    """``1-8`` for a run of seeds, else ``11, 13, 14``."""
-    if len(numbers) > 1 and list(numbers) == list(range(numbers[0], numbers[-1] + 1)):
-        return f"{numbers[0]}-{numbers[-1]}"
-    return ", ".join(str(n) for n in numbers)
+    """The seeds as runs: ``13-18, 21, 23-28``."""
+    runs: list[list[int]] = []
+    for n in numbers:
+        if runs and n == runs[-1][-1] + 1:
+            runs[-1].append(n)
+        else:
+            runs.append([n])
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else str(r[0]) for r in runs)
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:

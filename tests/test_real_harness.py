@@ -30,7 +30,8 @@ def test_bad_seeds_are_refused_naming_the_part(text: str, named: str) -> None:
 
 def test_seed_list_reads_back_as_given() -> None:
     assert ra.seed_list((1, 2, 3, 4)) == "1-4"
-    assert ra.seed_list((13, 14, 21)) == "13, 14, 21"
+    assert ra.seed_list((13, 14, 21)) == "13-14, 21"
+    assert ra.seed_list((13, 14, 15, 16, 17, 18, 21, 22, 23, 28)) == "13-18, 21-23, 28"
     assert ra.seed_list((5,)) == "5"
 
 
@@ -64,6 +65,6 @@ def test_the_model_is_compared_with_the_plain_vf_run_not_nlgl_or_another_mission
 
 def test_the_seeds_median_names_the_seeds_it_took() -> None:
     seeds = [_row("VF", p, r) for p, r in ((0.9, 0.4), (1.3, 0.45), (1.6, 0.6))]
-    row = ra.seed_median(_row("VF, median of 4 PX4 noise seeds", None, None), seeds, (13, 14, 21))
+    row = ra.seed_median(_row("VF, median of 4 PX4 noise seeds", None, None), seeds, (13, 15, 21))
     assert (row.peak_m, row.rms_m) == (1.3, 0.45)
-    assert "seeds 13, 14, 21: peak 0.900-1.600, RMS 0.400-0.600 m" in row.note
+    assert "seeds 13, 15, 21: peak 0.900-1.600, RMS 0.400-0.600 m" in row.note
