@@ -1279,6 +1279,7 @@ def fly_vf_seeds(
         flown.append((seed, one))
     row.wall_s = time.monotonic() - t0
     if flown:
+        row.method = f"VF, median of {len(flown)} PX4 noise seeds"  # of those that flew
         row = seed_median(row, [r for _, r in flown], [n for n, _ in flown])
     row.note = "; ".join(x for x in (row.note, *notes) if x)
     return row
@@ -1468,10 +1469,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in v.missions:
                 runs = [
                     (meth, args.out / v.key / f"{name}_{meth}" / f"{name}_{meth}.csv")
-                    for meth in ("vf", "nlgl")
-                ] + [
-                    (meth, args.out / v.key / f"{name}_{meth}" / f"{name}_{meth}.csv")
-                    for meth in ("auto5", "auto20")
+                    for meth in ("vf", "nlgl", "auto5", "auto20")
+                ]
+                seeded = args.out / v.key / f"{name}_vf"  # --px4-seeds: one CSV per seed
+                runs += [
+                    (f"vf, {d.name.replace('_', ' ')}", d / f"{name}_vf.csv")
+                    for d in sorted(seeded.glob("seed_*"), key=lambda d: int(d.name[5:]))
                 ]
                 plot_compare(v.key, name, args.out, runs)
     except KeyboardInterrupt:
