@@ -34,6 +34,7 @@ from sitl.personality import (
     Target,
 )
 from vfmav.geo import Home
+from vfmav.geometry import arc
 from vfmav.mavlink import codec as mc
 from vfmav.mavlink.link import Peer
 from vfmav.mission import DistanceSensorSpec, ObstacleScanSpec
@@ -107,6 +108,22 @@ SERVO_FUNCTIONS = {
 }
 """SERVO1/3_FUNCTION as ArduPilot Rover sets them for each steering."""
 PROXIMITY_MAX_M = sensors.PROXIMITY_MAX_M
+
+_DRAWS: dict[tuple[int, int], tuple[float, ...]] = {}
+
+
+def noise_draws(seed: int, t_us: int) -> tuple[float, ...]:
+    """The estimate's five standard-normal draws at simulated instant ``t_us`` (x, y, vx, vy,
+    heading), from ``(seed, t_us)`` alone: the same in every run whatever came before. The
+    vehicles of a fleet step together, and those of one seed share each instant's draws (a
+    generator seeded per instant costs about 16 us; the last few instants are kept)."""
+    key = (seed, t_us)
+    draws = _DRAWS.get(key)
+    if draws is None:
+        if len(_DRAWS) >= 256:
+            _DRAWS.clear()
+        draws = _DRAWS[key] = tuple(np.random.default_rng(key).standard_normal(5).tolist())
+    return draws
 
 
 @dataclass(frozen=True)
@@ -618,18 +635,30 @@ class Autopilot:
         self.move()
         self.settle()
 
-    def move(self, n: int = 1) -> None:
-        """Physics over ``n`` periods (more than one only as :meth:`mergeable_steps` allows:
-        one exact step of ``n`` periods), the clock and the world with it."""
+    def move(self, n: int = 1, traced: bool = False) -> list[tuple[float, float]] | None:
+        """Physics over ``n`` periods (more than one only as :meth:`mergeable_steps` allows),
+        the clock and the world with it. With ``traced`` and ``n`` > 1, returns the position
+        at the end of each period (a fleet's separation is taken at every period)."""
         speed, rate = self._command()
         before = self.state.speed_m_s
+        dt_s = self.dt_us / 1e6
+        track: list[tuple[float, float]] | None = [] if traced and n > 1 else None
         if n == 1:
             if self.hold_start and self.guided_active:
                 self.hold_start = False
             if not self.hold_start:
-                self.state = self.vehicle.step(self.state, speed, rate, self.dt_us / 1e6)
-        else:
-            self.state = self.vehicle.step(self.state, speed, rate, n * self.dt_us / 1e6)
+                self.state = self.vehicle.step(self.state, speed, rate, dt_s)
+        elif self.exact_model():  # one exact arc (the positions on the way along it)
+            s0 = self.state
+            self.state = s = self.vehicle.step(s0, speed, rate, n * dt_s)
+            if track is not None:
+                for k in range(1, n):
+                    x, y, _ = arc(s0.x_m, s0.y_m, s0.heading_rad, s.speed_m_s,
+                                  s.yaw_rate_rad_s, k * dt_s)  # fmt: skip
+                    track.append((x, y))
+                track.append((s.x_m, s.y_m))
+        else:  # the periods' sub-steps in one call: the floats of n steps
+            self.state = self.vehicle.step(self.state, speed, rate, dt_s, n, track)
         if self.noise.velocity_coupling_s > 0.0:
             self._lateral = lateral_error(
                 self.noise, self._lateral, self.state.speed_m_s - before, n * self.dt_us / 1e6
@@ -637,6 +666,7 @@ class Autopilot:
         self.t_us += n * self.dt_us
         if self._world_moves:
             self.world = self.cfg.world.at(self.t_us / 1e6)
+        return track
 
     def settle(self, merged: bool = False) -> None:
         """After :meth:`move`: collisions and the mission store's time-outs (not after merged
@@ -648,15 +678,17 @@ class Autopilot:
 
     def mergeable_steps(self) -> int:
         """How many physics periods may be merged into one from now: up to the next moment
-        anything is due, for a vehicle whose model is exact over any step, with an
-        ArduPilot-style yaw-rate target and no obstacle (standing or moving) to collide
-        with on the way; 1 otherwise."""
+        anything is due, with an ArduPilot-style yaw-rate target and no obstacle (standing
+        or moving) to collide with on the way, for a vehicle whose model is exact over any
+        step (one arc) or whose estimate's velocity error does not follow the acceleration
+        (its inner loops are stepped period by period in one call, the same floats as
+        unmerged); 1 otherwise."""
         merge = (
             self.guided_active
             and not self.hold_start
             and not self.world.obstacles
             and self.target.bearing_rad is None
-            and self._exact_model()
+            and (self.exact_model() or self.noise.velocity_coupling_s <= 0.0)
         )
         if not merge:
             return 1
@@ -667,7 +699,7 @@ class Autopilot:
                 n = min(n, max(1, -(-(timeout_us - self.t_us) // self.dt_us)))
         return int(n)
 
-    def _exact_model(self) -> bool:
+    def exact_model(self) -> bool:
         """``vehicle.exact_over_any_step``, worked out again only when the vehicle changes."""
         if self._exact_for is not self.vehicle:
             self._exact_for = self.vehicle
@@ -762,8 +794,7 @@ class Autopilot:
         if last is not None and last[0] == self.t_us and last[1] is self.state and last[2] is n:
             return last[3]  # ATTITUDE and LOCAL_POSITION_NED of one instant read the same
         if n.noisy and self._noise_at[0] != self.t_us:
-            rng = np.random.default_rng((self.cfg.seed, self.t_us))
-            self._noise_at = (self.t_us, tuple(rng.standard_normal(5).tolist()))
+            self._noise_at = (self.t_us, noise_draws(self.cfg.seed, self.t_us))
         wander = NO_WANDER
         if n.wanders:
             if self._wander is None or self._wander[0] is not n:

@@ -56,9 +56,11 @@ HOST = "127.0.0.1"
 RELAYED = frozenset({"GLOBAL_POSITION_INT"})
 """What a router passes between the vehicles' ports (``each``): their positions only."""
 EXACT_WITHIN_M = 2.0
-"""Merged physics steps (lockstep, exact vehicle models, no obstacles) are taken only while
-every pair is sure to stay farther apart than two body radii plus this: nearer, every
-physics step is computed, so a contact and the least separation are never stepped over."""
+"""Merged physics steps (lockstep, no obstacles; see ``Autopilot.mergeable_steps``) are taken
+only while every pair is sure to stay farther apart than two body radii plus this: nearer,
+every physics step is computed, so a contact is never stepped over; the separations inside a
+merged step are taken from each vehicle's positions at its periods, so the least is not
+either."""
 WAIT_SAY_S = 10.0
 """Lockstep before time starts: which vehicles are not yet armed in guided, this often."""
 TRACK_RATE_HZ = 10.0
@@ -374,6 +376,27 @@ class FleetServer:
                         )
             self._in_contact = contact
 
+    def _passed(self, tracks: list[list[tuple[float, float]] | None]) -> None:
+        """The separations at the periods inside a merged step (its last is the step's own,
+        :meth:`_separation`'s): each pair's least and the least of all, when and whose, as
+        stepping every period gives them. No contact is in there (:meth:`_merge_limit`)."""
+        if len(self.vehicles) < 2:
+            return
+        xy = np.asarray(tracks)[:, :-1, :]  # vehicle, period, (x, y)
+        if not xy.shape[1]:
+            return
+        xs, ys = xy[..., 0], xy[..., 1]
+        d = np.hypot(xs[self._pi] - xs[self._pj], ys[self._pi] - ys[self._pj])  # pair, period
+        np.minimum(self._pair_min, d.min(axis=1), out=self._pair_min)
+        p, k = divmod(int(d.argmin()), d.shape[1])
+        near = float(d[p, k])
+        if near < self.min_separation_m:
+            self.min_separation_m = near
+            a, b = self.vehicles[self._pi[p]], self.vehicles[self._pj[p]]
+            self.min_separation_pair = (a.name, b.name)
+            dt_us = self.vehicles[0].ap.dt_us
+            self.min_separation_t_s = (self.t_us - (d.shape[1] - k) * dt_us) / 1e6
+
     def _collide(self, a: FleetMember, b: FleetMember, d: float) -> None:
         self.vehicle_collisions += 1
         self.contacts.append((self.t_s, a.name, b.name, d))
@@ -387,8 +410,10 @@ class FleetServer:
 
     def _merge_limit(self) -> int:
         """The most physics periods the pairs allow merged (see :data:`EXACT_WITHIN_M`).
-        Merged steps are exact models under a held command: each vehicle's speed is its
-        target's (within its limits) or, when it has no fresh one, nothing more than now."""
+        Under a held command an exact model's speed is its target's (within its limits) or,
+        when it has no fresh one, nothing more than now; a model with inner loops ramps and
+        may overshoot on the way (its integrator), so its bound is twice the largest of
+        those and its speed limit."""
         if len(self.vehicles) < 2:
             return 1 << 30
         gap = self._near_m - 2.0 * self.body_radius_m - EXACT_WITHIN_M
@@ -399,7 +424,11 @@ class FleetServer:
             ap = m.ap
             lim = ap.vehicle.limits
             v = min(max(ap.target.speed_m_s, lim.speed_min_m_s), lim.speed_max_m_s)
-            fastest = max(fastest, abs(v), abs(ap.state.speed_m_s))
+            bound = max(abs(v), abs(ap.state.speed_m_s))
+            if not ap.exact_model():
+                top = max(abs(lim.speed_min_m_s), abs(lim.speed_max_m_s))
+                bound = 2.0 * max(bound, top if math.isfinite(top) else 0.0)
+            fastest = max(fastest, bound)
         closing = 2.0 * fastest * self.vehicles[0].ap.dt_us / 1e6
         return max(1, int(gap / closing)) if closing > 0.0 else 1 << 30
 
@@ -428,8 +457,9 @@ class FleetServer:
             if n > 1:
                 n = min(n, self._merge_limit())
         self.steps += 1
-        for m in self.vehicles:
-            m.ap.move(n)
+        tracks = [m.ap.move(n, traced=n > 1) for m in self.vehicles]
+        if n > 1:
+            self._passed(tracks)
         self._separation()
         for m in self.vehicles:
             m.ap.settle(merged=n > 1)

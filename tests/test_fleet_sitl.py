@@ -507,3 +507,69 @@ def test_a_fleet_file_that_is_missing_or_a_port_taken_is_exit_2(tmp_path: Path) 
         r = run_sitl("--fleet", str(fleet_file(tmp_path, TWO)), "--fleet-base-port", str(port))
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1].startswith("vfmav-sitl: error: --fleet-base-port")
+
+
+# -- merged physics steps ---------------------------------------------------------------------
+PASSING = {
+    "name": "passing",
+    "endpoint": "each",
+    "body_radius_m": 0.5,
+    "duration_s": 60,
+    "defaults": {"vehicle": {"preset": "ardupilot-rover"}},
+    "vehicles": [
+        {
+            "name": "east",
+            "mission": {
+                "reference": {"segments": [{"duration_s": 1}]},
+                "vehicle": {"start": {"x_m": 0, "y_m": 0, "heading_rad": 0}},
+            },
+        },
+        {
+            "name": "west",
+            "mission": {
+                "reference": {"segments": [{"duration_s": 1}]},
+                "vehicle": {"start": {"x_m": 40, "y_m": 4.3, "heading_rad": math.pi}},
+            },
+        },
+    ],
+}
+
+
+def fly_passing(path: Path, merge: bool) -> FleetServer:
+    """Two ardupilot-rover vehicles armed in GUIDED, each holding 3 m/s and a slight turn,
+    passing each other 4.3 m apart (never in contact), stepped sans I/O for 12 s."""
+    from sitl.fleet import build
+    from vfmav import fleet as fleet_mod
+
+    server = build(fleet_mod.load(path))
+    for k, m in enumerate(server.vehicles):
+        ap = m.ap
+        ap.armed, ap.mode = True, ap.persona.guided_mode
+        sp = mc.setpoint_body_velocity(ap.codec, 0, m.sysid, 1, 3.0, 0.01 * (1 - 2 * k))
+        ap.target = ap.persona.setpoint(sp, ap.heading_estimate())
+    while server.t_s < 12.0:
+        for m in server.vehicles:
+            m.ap.last_setpoint_us = m.ap.t_us  # a companion answering every frame
+        server.step(merge=merge)
+    return server
+
+
+def test_merged_physics_steps_give_the_stepped_flight_and_its_least_separation(
+    tmp_path: Path,
+) -> None:
+    # GIVEN two vehicles with inner loops (lags, dead time, integrator) that pass each other
+    path = fleet_file(tmp_path, PASSING)
+    # WHEN the fleet is stepped period by period, and again with its physics steps merged
+    stepped, merged = fly_passing(path, False), fly_passing(path, True)
+    # THEN the merged run took far fewer steps (between telemetry instants, while apart)
+    assert merged.steps < stepped.steps / 3
+    # AND every vehicle ends where the stepped run put it, float for float
+    for a, b in zip(stepped.vehicles, merged.vehicles, strict=True):
+        assert a.ap.t_us == b.ap.t_us and a.ap.state == b.ap.state
+    # AND the least separation, when and whose, and each pair's, are the stepped run's,
+    # though the least fell inside a merged step (no step ended at that instant)
+    assert 4.0 < stepped.min_separation_m < 4.4 and stepped.vehicle_collisions == 0
+    assert merged.min_separation_m == stepped.min_separation_m
+    assert merged.min_separation_t_s == stepped.min_separation_t_s
+    assert merged.min_separation_pair == stepped.min_separation_pair == ("east", "west")
+    assert merged.pair_min_separation() == stepped.pair_min_separation()

@@ -259,45 +259,80 @@ class Unicycle:
         return self.inner.ideal and self.lags == Lags() and math.isinf(self.limits.accel_max_m_s2)
 
     def step(
-        self, state: UnicycleState, speed_cmd_m_s: float, yaw_rate_cmd_rad_s: float, dt_s: float
+        self,
+        state: UnicycleState,
+        speed_cmd_m_s: float,
+        yaw_rate_cmd_rad_s: float,
+        dt_s: float,
+        periods: int = 1,
+        track: list[tuple[float, float]] | None = None,
     ) -> UnicycleState:
-        lim = self.limits
+        """The state after ``periods`` steps of ``dt_s`` under a held command (the same floats
+        as that many calls of one period: the SITL's merged lockstep steps): each period in
+        sub-steps of at most :data:`MAX_SUBSTEP_S` with inner loops, each sub-step
+        :func:`speed_response`, the yaw dead time, :func:`yaw_response`, the steering's bound
+        and one exact :func:`arc`. ``track``, when given, gets the position at the end of
+        each period.
+
+        The sub-steps run here in local variables (the same operations in the same order, so
+        the same floats; ``tests/test_model.py`` holds it to those functions): the SITL steps
+        every vehicle at 200 Hz, and a function call and two objects a sub-step were most of
+        the cost."""
+        lim, lags, ip = self.limits, self.lags, self.inner
         v_target = min(max(speed_cmd_m_s, lim.speed_min_m_s), lim.speed_max_m_s)
         w_max = lim.yaw_rate_max_rad_s
         w_target = max(-w_max, min(w_max, yaw_rate_cmd_rad_s))
-        n = 1 if self.inner.ideal else max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+        n = 1 if ip == IDEAL_LOOP else max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
         h = dt_s / n
-        for _ in range(n):
-            state = self._substep(state, v_target, w_target, h)
-        return state
-
-    def _substep(
-        self, s: UnicycleState, v_target: float, w_target: float, dt: float
-    ) -> UnicycleState:
-        ip, lp = self.inner, s.loop
-        ramp = s.speed_m_s if lp.speed_ramp_m_s is None else lp.speed_ramp_m_s
-        v, ramp, integral = speed_response(
-            self, s.speed_m_s, ramp, lp.speed_integral_m_s, v_target, dt
-        )
-
-        clock = lp.clock_s + dt
-        delayed, pending = lp.yaw_delayed_rad_s, lp.pending
-        if ip.yaw_dead_time_s > 0.0:
-            if not pending or pending[-1][1] != w_target:
-                pending = (*pending, (clock + ip.yaw_dead_time_s - 1e-9, w_target))
-            while pending and pending[0][0] <= clock:
-                delayed, pending = pending[0][1], pending[1:]
-        else:
-            delayed = w_target
-        slewed, lagged, catch_up, w = yaw_response(
-            self, lp.yaw_slewed_rad_s, lp.yaw_lagged_rad_s, lp.yaw_catch_up_rad_s, delayed, dt
-        )
-        if self.limits.speed_bound:  # steering: the turn the vehicle can make at its speed
-            bound = self.limits.yaw_rate_bound(v)
-            w = max(-bound, min(bound, w))
+        # what every sub-step shares: the slews' steps and the lags' factors
+        ramp_step, slew_step = lim.accel_max_m_s2 * h, ip.yaw_accel_max_rad_s2 * h
+        k_v = _lag_factor(lags.speed_tau_s, h)
+        k_w = _lag_factor(lags.yaw_rate_tau_s, h)
+        k_c = _lag_factor(ip.yaw_recover_s, h)
+        integrator_s, dead_s = ip.speed_integrator_s, ip.yaw_dead_time_s
+        extra_gain, gain0 = ip.yaw_gain - ip.yaw_initial_gain, ip.yaw_initial_gain
+        bounded = lim.speed_bound
+        lp = state.loop
+        x, y, psi, v, w = state.x_m, state.y_m, state.heading_rad, state.speed_m_s, 0.0
+        ramp = v if lp.speed_ramp_m_s is None else lp.speed_ramp_m_s
+        integral, clock, pending = lp.speed_integral_m_s, lp.clock_s, lp.pending
+        delayed, slewed = lp.yaw_delayed_rad_s, lp.yaw_slewed_rad_s
+        lagged, catch_up = lp.yaw_lagged_rad_s, lp.yaw_catch_up_rad_s
+        for i in range(1, n * periods + 1):
+            # speed_response
+            ramp = min(max(v_target, ramp - ramp_step), ramp + ramp_step)
+            target = ramp + integral
+            v = target if k_v is None else v + (target - v) * k_v
+            if integrator_s > 0.0:
+                integral += (ramp - v) * h / integrator_s
+            # the dead time
+            clock = clock + h
+            if dead_s > 0.0:
+                if not pending or pending[-1][1] != w_target:
+                    pending = (*pending, (clock + dead_s - 1e-9, w_target))
+                while pending and pending[0][0] <= clock:
+                    delayed, pending = pending[0][1], pending[1:]
+            else:
+                delayed = w_target
+            # yaw_response
+            slewed = min(max(delayed, slewed - slew_step), slewed + slew_step)
+            lagged = slewed if k_w is None else lagged + (slewed - lagged) * k_w
+            target = extra_gain * lagged
+            catch_up = target if k_c is None else catch_up + (target - catch_up) * k_c
+            w = gain0 * lagged + catch_up
+            if bounded:  # steering: the turn the vehicle can make at its speed
+                bound = lim.yaw_rate_bound(v)
+                w = max(-bound, min(bound, w))
+            x, y, psi = arc(x, y, psi, v, w, h)
+            if track is not None and not i % n:
+                track.append((x, y))
         loop = LoopState(clock, ramp, integral, pending, delayed, slewed, lagged, catch_up)
-        x, y, psi = arc(s.x_m, s.y_m, s.heading_rad, v, w, dt)
         return UnicycleState(x, y, psi, v, w, loop)
+
+
+def _lag_factor(tau_s: float, dt_s: float) -> float | None:
+    """What :func:`_lag` moves toward the target over ``dt_s``; None: at once (no lag)."""
+    return None if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
 
 
 def speed_response(
