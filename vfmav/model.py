@@ -291,7 +291,7 @@ class Unicycle:
         k_c = _lag_factor(ip.yaw_recover_s, h)
         integrator_s, dead_s = ip.speed_integrator_s, ip.yaw_dead_time_s
         extra_gain, gain0 = ip.yaw_gain - ip.yaw_initial_gain, ip.yaw_initial_gain
-        bounded = lim.speed_bound
+        bounded, yaw_rate_bound = lim.speed_bound, lim.yaw_rate_bound
         lp = state.loop
         x, y, psi, v, w = state.x_m, state.y_m, state.heading_rad, state.speed_m_s, 0.0
         ramp = v if lp.speed_ramp_m_s is None else lp.speed_ramp_m_s
@@ -299,8 +299,10 @@ class Unicycle:
         delayed, slewed = lp.yaw_delayed_rad_s, lp.yaw_slewed_rad_s
         lagged, catch_up = lp.yaw_lagged_rad_s, lp.yaw_catch_up_rad_s
         for i in range(1, n * periods + 1):
-            # speed_response
-            ramp = min(max(v_target, ramp - ramp_step), ramp + ramp_step)
+            # speed_response (min and max written out: the same results, no calls)
+            lo, hi = ramp - ramp_step, ramp + ramp_step
+            ramp = lo if lo > v_target else v_target
+            ramp = hi if hi < ramp else ramp
             target = ramp + integral
             v = target if k_v is None else v + (target - v) * k_v
             if integrator_s > 0.0:
@@ -315,14 +317,17 @@ class Unicycle:
             else:
                 delayed = w_target
             # yaw_response
-            slewed = min(max(delayed, slewed - slew_step), slewed + slew_step)
+            lo, hi = slewed - slew_step, slewed + slew_step
+            slewed = lo if lo > delayed else delayed
+            slewed = hi if hi < slewed else slewed
             lagged = slewed if k_w is None else lagged + (slewed - lagged) * k_w
             target = extra_gain * lagged
             catch_up = target if k_c is None else catch_up + (target - catch_up) * k_c
             w = gain0 * lagged + catch_up
             if bounded:  # steering: the turn the vehicle can make at its speed
-                bound = lim.yaw_rate_bound(v)
-                w = max(-bound, min(bound, w))
+                bound = yaw_rate_bound(v)
+                w = w if w < bound else bound  # max(-bound, min(bound, w))
+                w = w if w > -bound else -bound
             x, y, psi = arc(x, y, psi, v, w, h)
             if track is not None and not i % n:
                 track.append((x, y))

@@ -118,8 +118,7 @@ class Telemetry:
         """Another vehicle's position, heard through a router (traffic, not telemetry): kept
         as heard, stamped with our autopilot time of then, and placed in this autopilot's local
         NED about its origin when :meth:`traffic` first reads it."""
-        values = (msg.lat, msg.lon, msg.vx, msg.vy)
-        if not all(math.isfinite(v) for v in values) or (msg.lat == 0 and msg.lon == 0):
+        if msg.lat == 0 and msg.lon == 0:  # no fix (the fields are integers: always finite)
             return
         t = self.pose.t_s if self.pose is not None else 0.0
         sysid = int(msg.get_srcSystem())

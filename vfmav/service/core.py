@@ -589,19 +589,20 @@ class ServiceCore:
             )
         out = []
         reach = self.scenario.traffic.range_m if self.scenario.traffic is not None else 0.0
-        for heard in self.tel.traffic(pose.t_s, timeout):
-            if heard.key not in self.traffic_heard:
-                self.traffic_heard.add(heard.key)
+        heard_before, t_s, px, py = self.traffic_heard, pose.t_s, pose.x_m, pose.y_m
+        for heard in self.tel.traffic(t_s, timeout):
+            if heard.key not in heard_before:
+                heard_before.add(heard.key)
                 self._say(
                     logging.INFO,
                     f"TRAFFIC: {heard.key} heard (GLOBAL_POSITION_INT) at "
                     f"N{heard.x_m:.1f} E{heard.y_m:.1f}: it will be kept "
                     f"{self.scenario.mission.avoidance.d_saf_m:g} m (d_saf) away",
                 )
-            age = pose.t_s - heard.t_s
+            age = t_s - heard.t_s
             x = heard.x_m + heard.vn_m_s * age
             y = heard.y_m + heard.ve_m_s * age
-            if abs(x - pose.x_m) > reach or abs(y - pose.y_m) > reach:
+            if abs(x - px) > reach or abs(y - py) > reach:
                 continue  # out of range: the force would ignore it
             x, y, vn, ve, _ = self._to_mission(x, y, heard.vn_m_s, heard.ve_m_s)
             out.append(Track(heard.key, t, x, y, vn, ve, heard.radius_m))
