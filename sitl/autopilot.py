@@ -232,6 +232,9 @@ class Autopilot:
         """Keep the vehicle in its start state (speed included) while time runs, until it is
         first armed in the guided mode: the PX4 personality's lockstep (see
         :attr:`loop_closed`), so that its mission starts as the ArduPilot one does."""
+        self.end_s: float | None = None
+        """Simulated time the run stops at (the server's ``duration_s``): merged steps end
+        there as a step taken period by period would."""
         self._boot()
 
     # -- helpers ----------------------------------------------------------------------------
@@ -670,33 +673,42 @@ class Autopilot:
 
     def settle(self, merged: bool = False) -> None:
         """After :meth:`move`: collisions and the mission store's time-outs (not after merged
-        steps, which have no obstacle to collide with), then the telemetry that is due."""
+        steps, which have no obstacle to collide with and no upload under way), then the
+        telemetry that is due."""
         if not merged:
             self._check_collisions()
             self.missions.tick()
         self.emit_due(self.t_us)
 
     def mergeable_steps(self) -> int:
-        """How many physics periods may be merged into one from now: up to the next moment
-        anything is due, with an ArduPilot-style yaw-rate target and no obstacle (standing
-        or moving) to collide with on the way, for a vehicle whose model is exact over any
-        step (one arc) or whose estimate's velocity error does not follow the acceleration
-        (its inner loops are stepped period by period in one call, the same floats as
-        unmerged); 1 otherwise."""
+        """How many physics periods may be merged into one from now, with the same floats as
+        stepping them one by one: up to the next moment anything is due, the guided timeout
+        or the end of the run (:attr:`end_s`), with an ArduPilot-style yaw-rate target, no
+        obstacle (standing or moving) to collide with on the way, no mission upload under
+        way and an estimate whose velocity error does not follow the acceleration; a model
+        exact over any step moves along one arc, one with inner loops is stepped period by
+        period in one call. 1 otherwise."""
         merge = (
             self.guided_active
             and not self.hold_start
             and not self.world.obstacles
             and self.target.bearing_rad is None
-            and (self.exact_model() or self.noise.velocity_coupling_s <= 0.0)
+            and self.noise.velocity_coupling_s <= 0.0  # its lateral error steps per period
+            and self.missions.upload is None  # its retries and give-up tick every period
         )
         if not merge:
             return 1
-        n = max(1, -(-(self._next_any - self.t_us) // self.dt_us))
-        if self.last_setpoint_us is not None:  # the guided timeout falls on a step too
-            timeout_us = self.last_setpoint_us + round(self.guided_timeout_s * 1e6)
-            if timeout_us > self.t_us:
-                n = min(n, max(1, -(-(timeout_us - self.t_us) // self.dt_us)))
+        dt = self.dt_us
+        n = max(1, -(-(self._next_any - self.t_us) // dt))
+        if self.last_setpoint_us is not None:
+            # the first period at which _command finds the setpoint too old ends the step
+            limit = self.guided_timeout_s * 1e6
+            age = self.t_us - self.last_setpoint_us
+            if age <= limit:
+                n = min(n, int((limit - age) // dt) + 1)
+        if self.end_s is not None:  # no period inside the step at or past the end
+            while n > 1 and (self.t_us + (n - 1) * dt) / 1e6 >= self.end_s:
+                n -= 1
         return int(n)
 
     def exact_model(self) -> bool:

@@ -60,7 +60,8 @@ EXACT_WITHIN_M = 2.0
 only while every pair is sure to stay farther apart than two body radii plus this: nearer,
 every physics step is computed, so a contact is never stepped over; the separations inside a
 merged step are taken from each vehicle's positions at its periods, so the least is not
-either."""
+either (and a contact begun inside one all the same, the speed bound of a model with inner
+loops being a bound in practice rather than a proof, is counted at its period)."""
 WAIT_SAY_S = 10.0
 """Lockstep before time starts: which vehicles are not yet armed in guided, this often."""
 TRACK_RATE_HZ = 10.0
@@ -347,11 +348,19 @@ class FleetServer:
             if m.ap is not ap and math.hypot(c.centre_x_m - x, c.centre_y_m - y) <= reach
         )
 
-    def _separation(self) -> None:
+    def _separation(self, at: tuple[int, Any] | None = None) -> None:
+        """Every pair's distance now, or at ``at`` = (t_us, positions: one (x, y) row per
+        vehicle) inside a merged step: the least of each pair and of all (when and whose),
+        and the contacts begun and ended."""
         if len(self.vehicles) < 2:
             return
-        xs = np.fromiter((m.ap.state.x_m for m in self.vehicles), float, len(self.vehicles))
-        ys = np.fromiter((m.ap.state.y_m for m in self.vehicles), float, len(self.vehicles))
+        if at is None:
+            t_us = self.t_us
+            xs = np.fromiter((m.ap.state.x_m for m in self.vehicles), float, len(self.vehicles))
+            ys = np.fromiter((m.ap.state.y_m for m in self.vehicles), float, len(self.vehicles))
+        else:
+            t_us, xy = at
+            xs, ys = xy[:, 0], xy[:, 1]
         d = np.hypot(xs[self._pi] - xs[self._pj], ys[self._pi] - ys[self._pj])
         np.minimum(self._pair_min, d, out=self._pair_min)
         k = int(d.argmin())
@@ -361,14 +370,16 @@ class FleetServer:
             self.min_separation_m = near
             a, b = self.vehicles[self._pi[k]], self.vehicles[self._pj[k]]
             self.min_separation_pair = (a.name, b.name)
-            self.min_separation_t_s = self.t_s
+            self.min_separation_t_s = t_us / 1e6
         contact = d < 2.0 * self.body_radius_m
         changed = contact != self._in_contact
         if changed.any():
             for p in np.flatnonzero(changed).tolist():
-                a, b = self.vehicles[self._pi[p]], self.vehicles[self._pj[p]]
+                i, j = int(self._pi[p]), int(self._pj[p])
+                a, b = self.vehicles[i], self.vehicles[j]
                 if contact[p]:
-                    self._collide(a, b, float(d[p]))
+                    where = ((float(xs[i]), float(ys[i])), (float(xs[j]), float(ys[j])))
+                    self._collide(a, b, float(d[p]), t_us / 1e6, where)
                 else:
                     for one, other in ((a, b), (b, a)):
                         one.ap.statustext(
@@ -376,44 +387,41 @@ class FleetServer:
                         )
             self._in_contact = contact
 
-    def _passed(self, tracks: list[list[tuple[float, float]] | None]) -> None:
-        """The separations at the periods inside a merged step (its last is the step's own,
-        :meth:`_separation`'s): each pair's least and the least of all, when and whose, as
-        stepping every period gives them. No contact is in there (:meth:`_merge_limit`)."""
-        if len(self.vehicles) < 2:
-            return
-        xy = np.asarray(tracks)[:, :-1, :]  # vehicle, period, (x, y)
-        if not xy.shape[1]:
-            return
-        xs, ys = xy[..., 0], xy[..., 1]
-        d = np.hypot(xs[self._pi] - xs[self._pj], ys[self._pi] - ys[self._pj])  # pair, period
-        np.minimum(self._pair_min, d.min(axis=1), out=self._pair_min)
-        p, k = divmod(int(d.argmin()), d.shape[1])
-        near = float(d[p, k])
-        if near < self.min_separation_m:
-            self.min_separation_m = near
-            a, b = self.vehicles[self._pi[p]], self.vehicles[self._pj[p]]
-            self.min_separation_pair = (a.name, b.name)
-            dt_us = self.vehicles[0].ap.dt_us
-            self.min_separation_t_s = (self.t_us - (d.shape[1] - k) * dt_us) / 1e6
-
-    def _collide(self, a: FleetMember, b: FleetMember, d: float) -> None:
+    def _collide(
+        self,
+        a: FleetMember,
+        b: FleetMember,
+        d: float,
+        t_s: float,
+        where: tuple[tuple[float, float], tuple[float, float]],
+    ) -> None:
         self.vehicle_collisions += 1
-        self.contacts.append((self.t_s, a.name, b.name, d))
-        log.warning("collision: %s and %s %.2f m apart at t=%.2f s", a.name, b.name, d, self.t_s)
-        for one, other in ((a, b), (b, a)):
-            s = one.ap.state
+        self.contacts.append((t_s, a.name, b.name, d))
+        log.warning("collision: %s and %s %.2f m apart at t=%.2f s", a.name, b.name, d, t_s)
+        for (one, other), (x, y) in zip(((a, b), (b, a)), where, strict=True):
             one.ap.statustext(
                 mav.MAV_SEVERITY_CRITICAL,
-                f"Collision with vehicle {other.sysid} at N{s.x_m:.1f} E{s.y_m:.1f}",
+                f"Collision with vehicle {other.sysid} at N{x:.1f} E{y:.1f}",
             )
+
+    def _passed(self, tracks: list[list[tuple[float, float]] | None], n: int) -> None:
+        """The periods inside a merged step of ``n`` (its last is the step's own): the
+        separation and the track sample of each, from every vehicle's position there, as
+        stepping each period gives them."""
+        xy = np.asarray(tracks)  # vehicle, period, (x, y)
+        dt_us = self.vehicles[0].ap.dt_us
+        t0 = self.t_us - n * dt_us
+        for k in range(n - 1):
+            at = (t0 + (k + 1) * dt_us, xy[:, k, :])
+            self._separation(at)
+            self._record(at)
 
     def _merge_limit(self) -> int:
         """The most physics periods the pairs allow merged (see :data:`EXACT_WITHIN_M`).
         Under a held command an exact model's speed is its target's (within its limits) or,
         when it has no fresh one, nothing more than now; a model with inner loops ramps and
         may overshoot on the way (its integrator), so its bound is twice the largest of
-        those and its speed limit."""
+        those and its speed limit (when that is finite)."""
         if len(self.vehicles) < 2:
             return 1 << 30
         gap = self._near_m - 2.0 * self.body_radius_m - EXACT_WITHIN_M
@@ -432,15 +440,21 @@ class FleetServer:
         closing = 2.0 * fastest * self.vehicles[0].ap.dt_us / 1e6
         return max(1, int(gap / closing)) if closing > 0.0 else 1 << 30
 
-    def _record(self) -> None:
-        t = self.t_us
+    def _record(self, at: tuple[int, Any] | None = None) -> None:
+        """A track sample (every vehicle's position) when one is due; ``at`` as for
+        :meth:`_separation`."""
+        t = self.t_us if at is None else at[0]
         if t < self._next_track_us:
             return
         self._next_track_us = t - t % self._track_period_us + self._track_period_us
         self._track_t.append(t / 1e6)
-        for m in self.vehicles:
-            m.track_x.append(m.ap.state.x_m)
-            m.track_y.append(m.ap.state.y_m)
+        for i, m in enumerate(self.vehicles):
+            if at is None:
+                m.track_x.append(m.ap.state.x_m)
+                m.track_y.append(m.ap.state.y_m)
+            else:
+                m.track_x.append(float(at[1][i, 0]))
+                m.track_y.append(float(at[1][i, 1]))
         if len(self._track_t) > TRACK_MAX_SAMPLES:
             self._track_t = self._track_t[::2]
             for m in self.vehicles:
@@ -459,7 +473,7 @@ class FleetServer:
         self.steps += 1
         tracks = [m.ap.move(n, traced=n > 1) for m in self.vehicles]
         if n > 1:
-            self._passed(tracks)
+            self._passed(tracks, n)
         self._separation()
         for m in self.vehicles:
             m.ap.settle(merged=n > 1)

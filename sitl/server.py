@@ -167,6 +167,7 @@ class SitlServer:
         self.awaiting_reply = False  # a pose frame went out in GUIDED: its answer is due
         self.ap.on_setpoint = self._replied
         self.ap.hold_start = pacing.lockstep and not self.ap.guided_active
+        self.ap.end_s = pacing.duration_s
         self.lockstep_misses = 0
         self._on_reply = False
         """The loop waits for a reply in lockstep without faults: it is stepped on it."""

@@ -535,41 +535,60 @@ PASSING = {
 }
 
 
-def fly_passing(path: Path, merge: bool) -> FleetServer:
+def fly_passing(
+    path: Path, merge: bool, answer_until_s: float = math.inf, end_s: float = 12.0
+) -> FleetServer:
     """Two ardupilot-rover vehicles armed in GUIDED, each holding 3 m/s and a slight turn,
-    passing each other 4.3 m apart (never in contact), stepped sans I/O for 12 s."""
+    passing each other 4.3 m apart (never in contact), stepped sans I/O until ``end_s`` (the
+    run's end, as the server's duration sets it); their companion answers each pose frame
+    until ``answer_until_s``, then falls silent (the guided timeout stops them)."""
     from sitl.fleet import build
     from vfmav import fleet as fleet_mod
 
     server = build(fleet_mod.load(path))
     for k, m in enumerate(server.vehicles):
         ap = m.ap
-        ap.armed, ap.mode = True, ap.persona.guided_mode
+        ap.armed, ap.mode, ap.end_s = True, ap.persona.guided_mode, end_s
         sp = mc.setpoint_body_velocity(ap.codec, 0, m.sysid, 1, 3.0, 0.01 * (1 - 2 * k))
         ap.target = ap.persona.setpoint(sp, ap.heading_estimate())
-    while server.t_s < 12.0:
-        for m in server.vehicles:
-            m.ap.last_setpoint_us = m.ap.t_us  # a companion answering every frame
+        ap.last_setpoint_us = 0
+    while server.t_s < end_s:
         server.step(merge=merge)
+        for m in server.vehicles:
+            sent, m.ap.outbox = m.ap.outbox, []
+            posed = any(msg.get_type() == "LOCAL_POSITION_NED" for msg, _ in sent)
+            if posed and server.t_s < answer_until_s:
+                m.ap.last_setpoint_us = m.ap.t_us  # the answer to the pose frame
     return server
 
 
+@pytest.mark.parametrize(
+    ("answer_until_s", "end_s"), [(math.inf, 12.0), (2.0, 7.0123)], ids=["answered", "silent"]
+)
 def test_merged_physics_steps_give_the_stepped_flight_and_its_least_separation(
-    tmp_path: Path,
+    tmp_path: Path, answer_until_s: float, end_s: float
 ) -> None:
     # GIVEN two vehicles with inner loops (lags, dead time, integrator) that pass each other
     path = fleet_file(tmp_path, PASSING)
     # WHEN the fleet is stepped period by period, and again with its physics steps merged
-    stepped, merged = fly_passing(path, False), fly_passing(path, True)
+    # (and, silent: the companion stops answering at 2 s and the run ends off the grid)
+    stepped = fly_passing(path, False, answer_until_s, end_s)
+    merged = fly_passing(path, True, answer_until_s, end_s)
     # THEN the merged run took far fewer steps (between telemetry instants, while apart)
     assert merged.steps < stepped.steps / 3
-    # AND every vehicle ends where the stepped run put it, float for float
+    # AND every vehicle ends when and where the stepped run put it, float for float (the
+    # guided timeout, 3 s after the last answer, ends a merged step as it ends a period)
     for a, b in zip(stepped.vehicles, merged.vehicles, strict=True):
         assert a.ap.t_us == b.ap.t_us and a.ap.state == b.ap.state
-    # AND the least separation, when and whose, and each pair's, are the stepped run's,
-    # though the least fell inside a merged step (no step ended at that instant)
-    assert 4.0 < stepped.min_separation_m < 4.4 and stepped.vehicle_collisions == 0
+        assert a.ap.timed_out == b.ap.timed_out == (answer_until_s < end_s - 3.0)
+    assert stepped.t_s == pytest.approx(end_s, abs=0.005) and stepped.t_s >= end_s
+    # AND the least separation, when and whose, each pair's, and the track samples are the
+    # stepped run's, though the least fell inside a merged step
+    if answer_until_s == math.inf:
+        assert 4.0 < stepped.min_separation_m < 4.4 and stepped.vehicle_collisions == 0
     assert merged.min_separation_m == stepped.min_separation_m
     assert merged.min_separation_t_s == stepped.min_separation_t_s
     assert merged.min_separation_pair == stepped.min_separation_pair == ("east", "west")
     assert merged.pair_min_separation() == stepped.pair_min_separation()
+    for name, track in stepped.tracks().items():
+        assert np.array_equal(merged.tracks()[name], track)

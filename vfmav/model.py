@@ -275,7 +275,7 @@ class Unicycle:
         each period.
 
         The sub-steps run here in local variables (the same operations in the same order, so
-        the same floats; ``tests/test_model.py`` holds it to those functions): the SITL steps
+        the same floats; ``tests/test_model_step.py`` holds it to those functions): the SITL steps
         every vehicle at 200 Hz, and a function call and two objects a sub-step were most of
         the cost."""
         lim, lags, ip = self.limits, self.lags, self.inner
