@@ -235,9 +235,8 @@ class UnicycleState:
 
 
 def _lag(current: float, target: float, tau_s: float, dt_s: float) -> float:
-    if tau_s <= 0.0:
-        return target
-    return current + (target - current) * (1.0 - math.exp(-dt_s / tau_s))
+    k = _lag_factor(tau_s, dt_s)
+    return target if k is None else current + (target - current) * k
 
 
 def _toward(current: float, target: float, max_change: float) -> float:
@@ -282,7 +281,7 @@ class Unicycle:
         v_target = min(max(speed_cmd_m_s, lim.speed_min_m_s), lim.speed_max_m_s)
         w_max = lim.yaw_rate_max_rad_s
         w_target = max(-w_max, min(w_max, yaw_rate_cmd_rad_s))
-        n = 1 if ip == IDEAL_LOOP else max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+        n = 1 if ip.ideal else max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
         h = dt_s / n
         # what every sub-step shares: the slews' steps and the lags' factors
         ramp_step, slew_step = lim.accel_max_m_s2 * h, ip.yaw_accel_max_rad_s2 * h
