@@ -375,13 +375,15 @@ class Guidance:
         predictor's view of the dead time)."""
         start = t_s - lead_s
         total = 0.0
-        sent = list(self.sent)
-        for i, (t_i, w_i) in enumerate(sent):
-            t_end = sent[i + 1][0] if i + 1 < len(sent) else t_s
-            total += w_i * max(0.0, t_end - max(t_i, start))
-        covered = t_s - max(start, sent[0][0])
+        sent = iter(self.sent)
+        first = t_i, w_i = next(sent)
+        for t_next, w_next in sent:  # each held until the next
+            total += w_i * max(0.0, t_next - max(t_i, start))
+            t_i, w_i = t_next, w_next
+        total += w_i * max(0.0, t_s - max(t_i, start))
+        covered = t_s - max(start, first[0])
         # before the first command the vehicle was doing the first one's rate, near enough
-        return (total + sent[0][1] * (lead_s - covered)) / lead_s
+        return (total + first[1] * (lead_s - covered)) / lead_s
 
     def over_ground(self, state: law.VehicleState, dt_s: float = 0.0) -> law.VehicleState:
         """The state the law works on: in the autopilot form, the velocity's direction and size

@@ -178,7 +178,9 @@ class ServiceCore:
         self.paused_since: float | None = None
         self.resume_at: float | None = None
         self.last_step_t: float | None = None
-        self.frame: tuple[float, float, float, float, float, float] | None = None
+        self.frame: tuple[float, float, float, float, float, float, float] | None = None
+        """The anchor (``service.anchor: start``): the pose's position, the start's position,
+        the rotation from NED to the mission frame (rad) and its cosine and sine."""
         # the link
         self.last_pose_wall: float | None = None
         self.pose_times: collections.deque[float] = collections.deque()
@@ -569,7 +571,8 @@ class ServiceCore:
         if self.svc.anchor == "start":
             s = m.vehicle.start
             # mission frame -> NED: rotate by (psi_actual - psi_start) about the start point
-            self.frame = (pose.x_m, pose.y_m, pose.heading_rad, s.x_m, s.y_m, s.heading_rad)
+            rot = s.heading_rad - pose.heading_rad
+            self.frame = (pose.x_m, pose.y_m, s.x_m, s.y_m, rot, math.cos(rot), math.sin(rot))
         self._say(
             logging.INFO,
             f"mission {m.name} starts (t0 = {pose.t_s:.2f} s autopilot time, "
@@ -639,9 +642,7 @@ class ServiceCore:
         anchor's rotation and shift); last, the rotation (rad) a heading takes."""
         if self.frame is None:
             return x, y, vx, vy, 0.0
-        px, py, ph, sx, sy, sh = self.frame
-        rot = sh - ph
-        c, s = math.cos(rot), math.sin(rot)
+        px, py, sx, sy, rot, c, s = self.frame
         dx, dy = x - px, y - py
         return sx + c * dx - s * dy, sy + s * dx + c * dy, c * vx - s * vy, s * vx + c * vy, rot
 

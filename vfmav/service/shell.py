@@ -387,6 +387,8 @@ class GuidanceService:
         pose = tel.accept(msg)
         if tel.system is None:
             return
+        if pose is None and msg.get_srcSystem() != tel.system:
+            return  # another system's (a fleet's traffic): the telemetry's alone
         if not was_locked:
             self._locked()
         kind = msg.get_type()
