@@ -33,7 +33,7 @@ def test_mavproxy_sees_mode_and_position_and_changes_mode(tmp_path: Path) -> Non
         gcs = connect(s.tcp(), source_system=254)  # a second client of the same tcpin
         with mavproxy(s.tcp(), tmp_path) as mp:
             mp.expect(r"Detected vehicle 1:1 on link 0", timeout_s=20)
-            mp.expect(r"^online system 1$")
+            mp.expect(r"^(?:\S+> )?online system 1$")  # after a prompt, at times
             mp.expect(r"HOLD> ")  # the prompt is the mode it decoded from the HEARTBEAT
             hb = vehicle_heartbeat(gcs)
             assert hb is not None and hb.custom_mode == HOLD
