@@ -112,18 +112,21 @@ PROXIMITY_MAX_M = sensors.PROXIMITY_MAX_M
 _DRAWS: dict[tuple[int, int], tuple[float, ...]] = {}
 
 
-def noise_draws(seed: int, t_us: int) -> tuple[float, ...]:
+def noise_draws(seed: int, t_us: int, index: int = 0, of: int = 1) -> tuple[float, ...]:
     """The estimate's five standard-normal draws at simulated instant ``t_us`` (x, y, vx, vy,
     heading), from ``(seed, t_us)`` alone: the same in every run whatever came before. The
-    vehicles of a fleet step together, and those of one seed share each instant's draws (a
-    generator seeded per instant costs about 16 us; the last few instants are kept)."""
+    vehicles of a fleet that share a seed (``of`` of them) step together and each reads its
+    own five (the ``index``-th) of one draw of the instant, so their errors are independent
+    for the price of one generator (seeding one costs about 16 us; the last few instants are
+    kept); the first five are a lone vehicle's."""
     key = (seed, t_us)
     draws = _DRAWS.get(key)
-    if draws is None:
+    if draws is None or len(draws) < 5 * of:
         if len(_DRAWS) >= 256:
             _DRAWS.clear()
-        draws = _DRAWS[key] = tuple(np.random.default_rng(key).standard_normal(5).tolist())
-    return draws
+        # the first draws of a longer run of them are those of a shorter one
+        draws = _DRAWS[key] = tuple(np.random.default_rng(key).standard_normal(5 * of).tolist())
+    return draws[5 * index : 5 * index + 5]
 
 
 @dataclass(frozen=True)
@@ -147,6 +150,9 @@ class VehicleConfig:
     loop_rate_hz: float = 0.0
     """ArduPilot's SCHED_LOOP_RATE: a message interval under 1.25 loop periods is denied, as
     ArduPilot's cap_message_interval does (50 Hz at a 50 Hz loop); 0 = any rate."""
+    noise_stream: tuple[int, int] = (0, 1)
+    """This vehicle's place among the vehicles of a fleet that share its ``seed``, and how
+    many they are: each reads errors of its own (:func:`noise_draws`, :class:`Wander`)."""
 
 
 Outgoing = tuple[Any, Peer | None]
@@ -806,11 +812,12 @@ class Autopilot:
         if last is not None and last[0] == self.t_us and last[1] is self.state and last[2] is n:
             return last[3]  # ATTITUDE and LOCAL_POSITION_NED of one instant read the same
         if n.noisy and self._noise_at[0] != self.t_us:
-            self._noise_at = (self.t_us, noise_draws(self.cfg.seed, self.t_us))
+            index, of = self.cfg.noise_stream
+            self._noise_at = (self.t_us, noise_draws(self.cfg.seed, self.t_us, index, of))
         wander = NO_WANDER
         if n.wanders:
             if self._wander is None or self._wander[0] is not n:
-                self._wander = (n, Wander(n, self.cfg.seed))
+                self._wander = (n, Wander(n, self.cfg.seed, self.cfg.noise_stream[0]))
             wander = self._wander[1].at(self.t_us * 1e-6)
         m = measure(self.state, n, self._noise_at[1] if n.noisy else (), wander, self._lateral)
         out: Measured = (m.x_m, m.y_m, m.vx_m_s, m.vy_m_s, m.heading_rad)

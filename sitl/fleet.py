@@ -567,9 +567,12 @@ def build(
     Vehicles with equal worlds share one (a moving world is then moved once an instant)."""
     worlds: dict[World, World] = {}
     aps: list[tuple[str, Autopilot]] = []
-    for v in fleet.vehicles:
+    seeds = [v.mission.sitl.seed for v in fleet.vehicles]
+    for i, v in enumerate(fleet.vehicles):
         cfg = config_from(v.mission, None, None, v.sysid, autopilot)
-        cfg = replace(cfg, world=worlds.setdefault(cfg.world, cfg.world))
+        # each vehicle its own estimate errors, also where the missions share a seed
+        stream = (seeds[:i].count(cfg.seed), seeds.count(cfg.seed))
+        cfg = replace(cfg, world=worlds.setdefault(cfg.world, cfg.world), noise_stream=stream)
         aps.append((v.name, Autopilot(cfg, mc.Codec(v.sysid, mc.MAV_COMP_ID_AUTOPILOT1))))
     if fleet.endpoint == "one":
         conns = [f"tcpin:{host}:{base_port}"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import copy
 import itertools
 import json
 import math
@@ -251,6 +252,45 @@ def test_each_vehicle_has_its_port_and_hears_the_others_positions(tmp_path: Path
             assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"} <= heard[me]
         for m in links.values():
             m.close()
+
+
+def _estimate_errors(link: Any, start: tuple[float, float], seconds: float) -> dict[int, tuple]:
+    """A standing vehicle's LOCAL_POSITION_NED less its true position and velocity, by time."""
+    out = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        msg = recv(link, "LOCAL_POSITION_NED", 1.0)
+        if msg is not None and msg.get_srcSystem() == link.target_system:
+            out[msg.time_boot_ms] = (msg.x - start[0], msg.y - start[1], msg.vx, msg.vy)
+    return out
+
+
+def test_the_vehicles_of_one_seed_read_estimate_errors_of_their_own(tmp_path: Path) -> None:
+    # GIVEN two standing vehicles of one noise seed (the ardupilot-rover preset's GPS and
+    # heading noise), and the first one's mission flown alone
+    doc = copy.deepcopy(TWO)
+    for v in doc["vehicles"]:
+        v["mission"]["vehicle"]["preset"] = "ardupilot-rover"
+    lone = dict(doc["vehicles"][0]["mission"], name="north", sim={"duration_s": 60})
+    lone_file = tmp_path / "lone.yaml"
+    lone_file.write_text(yaml.safe_dump(lone))
+    with (
+        fleet_sitl("--fleet", str(fleet_file(tmp_path, doc))) as (_, info),
+        sitl("--mission", str(lone_file)) as alone,
+    ):
+        links = [connect(tcp(v["endpoint"])) for v in info["vehicles"]] + [connect(alone.tcp())]
+        # each link's frames wait in its socket while the others are read
+        north, south, solo = (_estimate_errors(m, STARTS[m.target_system], 2.0) for m in links)
+    both = sorted(set(north) & set(south))
+    assert len(both) >= 10
+    # THEN at each instant the two read errors of their own (the same seed gave them the same
+    # draws before), of the preset's size
+    assert all(max(map(abs, np.subtract(north[t], south[t]))) > 1e-4 for t in both)
+    assert 0.005 < float(np.std([north[t][0] for t in both])) < 0.06
+    # AND the first one reads what it reads alone, to the last bit
+    alone_too = sorted(set(north) & set(solo))
+    assert len(alone_too) >= 10
+    assert all(north[t] == solo[t] for t in alone_too)
 
 
 def test_one_port_carries_every_vehicle_and_each_answers_only_its_own(tmp_path: Path) -> None:

@@ -141,9 +141,9 @@ class Wander:
     their own seed and interpolated linearly, so that an instant reads the same however often
     it is sampled. The additive errors draw from a stream of their own, so that adding them
     moves nothing else. Time only goes forward: two grid points are kept, so memory stays flat
-    over hours."""
+    over hours. ``stream`` > 0: the processes of another vehicle of the same seed."""
 
-    def __init__(self, est: Estimate, seed: int) -> None:
+    def __init__(self, est: Estimate, seed: int, stream: int = 0) -> None:
         self._sd = (
             est.heading_wander_rad,
             est.velocity_wander_rad,
@@ -155,8 +155,11 @@ class Wander:
             for tau in (est.heading_wander_s, est.velocity_wander_s)
         )
         self._a = (ah, av, av, av)
-        self._rng = np.random.default_rng((seed, 0x57A9))
-        self._additive = np.random.default_rng((seed, 0x57AA)) if est.velocity_wander_m_s else None
+        extra = (stream,) if stream else ()  # another vehicle of the seed: its own processes
+        self._rng = np.random.default_rng((seed, 0x57A9, *extra))
+        self._additive = (
+            np.random.default_rng((seed, 0x57AA, *extra)) if est.velocity_wander_m_s else None
+        )
         self._k = 0
         self._lo = tuple(sd * e for sd, e in zip(self._sd, self._draw(), strict=True))
         self._hi = self._next(self._lo)
