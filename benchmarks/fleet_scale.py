@@ -15,6 +15,7 @@ The set-ups, each timed on the wall clock against the simulated time flown:
   spread over that many more (in a fleet each service has a companion computer of its own).
 
 Usage: fleet_scale.py [--vehicles 20] [--seconds 40] [--rate 50] [--only one|child|workers]
+[--runs N]
 Prints the figures and one JSON line; a run with a collision or a service error is said.
 """
 
@@ -24,6 +25,7 @@ import argparse
 import asyncio
 import json
 import resource
+import statistics
 import sys
 import tempfile
 import time
@@ -246,17 +248,48 @@ async def sitl_and_workers(fl: fleet_mod.Fleet, path: Path, workers: int) -> dic
     return _figures(f"{workers} workers", flown, wall, guided, cpu, len(names), poses, errors)
 
 
-def main() -> None:
+def _args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--vehicles", type=int, default=20)
     p.add_argument("--seconds", type=float, default=40.0)
     p.add_argument("--rate", type=float, default=50.0)
     p.add_argument("--only", choices=["one", "child", "real-time", "workers"])
     p.add_argument("--workers", type=int, default=2, help="service processes for --only workers")
+    p.add_argument("--runs", type=int, default=1, help="each set-up this many times, in turn")
     p.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--ports", help=argparse.SUPPRESS)
     p.add_argument("--names", help=argparse.SUPPRESS)
-    args = p.parse_args()
+    return p.parse_args()
+
+
+def set_ups(args: argparse.Namespace, fl: fleet_mod.Fleet, path: Path) -> list[dict[str, Any]]:
+    """One run of each set-up asked for, its JSON line printed as it ends."""
+    out = []
+    if args.only in (None, "one"):
+        print(f"{args.vehicles} vehicles, SITL and services on one event loop ...", flush=True)
+        out.append(asyncio.run(one_process(fl)))
+        print(json.dumps(out[-1]), flush=True)
+    if args.only in (None, "child"):
+        print(f"{args.vehicles} vehicles, the SITL a child process ...", flush=True)
+        out.append(asyncio.run(sitl_child(fl, path)))
+        print(json.dumps(out[-1]), flush=True)
+    if args.only == "workers":
+        print(
+            f"{args.vehicles} vehicles, the SITL a child process, the services in "
+            f"{args.workers} more ...",
+            flush=True,
+        )
+        out.append(asyncio.run(sitl_and_workers(fl, path, args.workers)))
+        print(json.dumps(out[-1]), flush=True)
+    if args.only == "real-time":  # each service's CPU as the single-vehicle bench has it
+        print(f"{args.vehicles} vehicles in real time, the SITL a child process ...", flush=True)
+        out.append(asyncio.run(sitl_child(fl, path, lockstep=False)))
+        print(json.dumps(out[-1]), flush=True)
+    return out
+
+
+def main() -> None:
+    args = _args()
     if args.worker is not None:
         asyncio.run(worker(args.worker, json.loads(args.ports), set(args.names.split(","))))
         return
@@ -264,29 +297,7 @@ def main() -> None:
         path = Path(tmp) / "fleet_scale.yaml"
         path.write_text(yaml.safe_dump(fleet_doc(args.vehicles, args.seconds, args.rate)))
         fl = fleet_mod.load(path)
-        out = []
-        if args.only in (None, "one"):
-            print(f"{args.vehicles} vehicles, SITL and services on one event loop ...", flush=True)
-            out.append(asyncio.run(one_process(fl)))
-            print(json.dumps(out[-1]), flush=True)
-        if args.only in (None, "child"):
-            print(f"{args.vehicles} vehicles, the SITL a child process ...", flush=True)
-            out.append(asyncio.run(sitl_child(fl, path)))
-            print(json.dumps(out[-1]), flush=True)
-        if args.only == "workers":
-            print(
-                f"{args.vehicles} vehicles, the SITL a child process, the services in "
-                f"{args.workers} more ...",
-                flush=True,
-            )
-            out.append(asyncio.run(sitl_and_workers(fl, path, args.workers)))
-            print(json.dumps(out[-1]), flush=True)
-        if args.only == "real-time":  # each service's CPU as the single-vehicle bench has it
-            print(
-                f"{args.vehicles} vehicles in real time, the SITL a child process ...", flush=True
-            )
-            out.append(asyncio.run(sitl_child(fl, path, lockstep=False)))
-            print(json.dumps(out[-1]), flush=True)
+        out = [r for _ in range(max(1, args.runs)) for r in set_ups(args, fl, path)]
     for r in out:
         print(
             f"{r['set_up']:12s} {args.vehicles} vehicles at {args.rate:g} Hz: "
@@ -301,6 +312,13 @@ def main() -> None:
         )
         if r.get("errors") or r.get("collisions"):
             print(f"  NOT CLEAN: {r.get('errors')} collisions {r.get('collisions')}")
+    if args.runs > 1:  # this VM's speed moves within minutes: the spread, not one figure
+        for name in dict.fromkeys(r["set_up"] for r in out):
+            xs = sorted(r["x_real_time_guided"] for r in out if r["set_up"] == name)
+            print(
+                f"{name:12s} guided over {len(xs)} runs: median {statistics.median(xs):.1f}x, "
+                f"{xs[0]:.1f}-{xs[-1]:.1f}x (aim 10x)"
+            )
 
 
 if __name__ == "__main__":
