@@ -40,6 +40,14 @@ def test_demo_path_following_over_mavlink() -> None:
     assert set(offline) <= set(m)  # the same keys as `vfmav sim`
 
 
+def test_each_phase_is_said_when_it_begins_the_stop_too() -> None:
+    r = cli("demo", str(config("paper_path_following")), "--lockstep")
+    assert r.returncode == 0, r.stderr[-2000:]
+    said = [ln.rsplit(": ", 1)[-1] for ln in r.stderr.splitlines() if ": phase " in ln]
+    # the last one came with no message after it to carry it out, and was never said
+    assert said == ["phase configure", "phase ready", "phase stopped"]
+
+
 @pytest.mark.parametrize("name", ["paper_curve", "paper_circle"])
 def test_demo_ends_where_the_offline_simulation_ends(name: str) -> None:
     live = demo(name)

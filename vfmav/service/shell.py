@@ -549,6 +549,11 @@ class GuidanceService:
             msg = mc.setpoint_body_velocity(self.codec, ms, *self.target, speed, yaw_rate)
         self._send(msg)
 
+    def _enter(self, phase: Phase) -> None:
+        """A phase of the shell's procedures, said when it begins (not with the next message)."""
+        self.core.enter(phase)
+        self._carry_out()
+
     def _stop_setpoints(self) -> None:
         self.core.stop()
         self._carry_out()
@@ -981,11 +986,11 @@ class GuidanceService:
         p = self.profile
         tel = self.telemetry
         if self.opt.set_mode and not self.guided and p.prestream_s > 0.0:
-            self.core.enter(Phase.PRESTREAM)
+            self._enter(Phase.PRESTREAM)
             await asyncio.sleep(p.prestream_s / self.opt.time_scale)
         # from here each pose is answered (a stop setpoint until the vehicle is engaged): a
         # lockstep SITL's first pose after arming needs its reply
-        self.core.enter(Phase.READY)
+        self._enter(Phase.READY)
         if self.opt.set_mode and not self.guided:
             log.info("asking for %s", p.mode_name(p.guided_mode))
             result = await self.commands.run(
@@ -1021,7 +1026,7 @@ class GuidanceService:
             await asyncio.wait_for(self._heard.wait(), 30.0)
         except TimeoutError:
             raise ServiceError(f"no autopilot heartbeat on {self.endpoint.description}") from None
-        self.core.enter(Phase.CONFIGURE)
+        self._enter(Phase.CONFIGURE)
         self._fit_link()
         await self._configure()
         await self._read_limits()
@@ -1089,7 +1094,7 @@ class GuidanceService:
                     await asyncio.wait_for(
                         self.commands.run(self.target, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0), 3.0
                     )
-        self.core.enter(Phase.STOPPED)
+        self._enter(Phase.STOPPED)
         await self.endpoint.close()
         if self.tlog is not None:
             self.tlog.close()
