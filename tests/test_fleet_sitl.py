@@ -254,14 +254,18 @@ def test_each_vehicle_has_its_port_and_hears_the_others_positions(tmp_path: Path
             m.close()
 
 
-def _estimate_errors(link: Any, start: tuple[float, float], seconds: float) -> dict[int, tuple]:
-    """A standing vehicle's LOCAL_POSITION_NED less its true position and velocity, by time."""
-    out = {}
+def _estimate_errors(links: list[Any], seconds: float) -> list[dict[int, tuple]]:
+    """Each standing vehicle's LOCAL_POSITION_NED less its true position and velocity, by
+    time, the links read in turn over the same ``seconds``."""
+    out: list[dict[int, tuple]] = [{} for _ in links]
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        msg = recv(link, "LOCAL_POSITION_NED", 1.0)
-        if msg is not None and msg.get_srcSystem() == link.target_system:
-            out[msg.time_boot_ms] = (msg.x - start[0], msg.y - start[1], msg.vx, msg.vy)
+        for link, errors in zip(links, out, strict=True):
+            x0, y0 = STARTS[link.target_system]
+            while (msg := link.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
+                if msg.get_srcSystem() == link.target_system:
+                    errors[msg.time_boot_ms] = (msg.x - x0, msg.y - y0, msg.vx, msg.vy)
+        time.sleep(0.01)
     return out
 
 
@@ -279,8 +283,7 @@ def test_the_vehicles_of_one_seed_read_estimate_errors_of_their_own(tmp_path: Pa
         sitl("--mission", str(lone_file)) as alone,
     ):
         links = [connect(tcp(v["endpoint"])) for v in info["vehicles"]] + [connect(alone.tcp())]
-        # each link's frames wait in its socket while the others are read
-        north, south, solo = (_estimate_errors(m, STARTS[m.target_system], 2.0) for m in links)
+        north, south, solo = _estimate_errors(links, 2.0)
     both = sorted(set(north) & set(south))
     assert len(both) >= 10
     # THEN at each instant the two read errors of their own (the same seed gave them the same
