@@ -1,6 +1,7 @@
 """COMMAND_LONG transactions against the built-in SITL over a real TCP socket: commands of
-one id in flight together each get their own answer (COMMAND_ACK names only the id, so
-they run one after the other) or their own time-out."""
+one id in flight together each get their own answer (COMMAND_ACK names the id, not which
+request it answers, so they run one after the other) or their own time-out; an answer to
+another client's command is not ours."""
 
 from __future__ import annotations
 
@@ -90,3 +91,32 @@ def test_commands_of_different_ids_overlap(command: int) -> None:
         assert ap.interval_us["ATTITUDE"] == 20_000
 
     asyncio.run(_with_commands(body))
+
+
+def test_an_answer_to_another_clients_command_of_the_same_id_is_not_ours() -> None:
+    # GIVEN our mode request in flight, to a system that never answers
+    async def body() -> None:
+        ours = mc.Codec(255, 190)
+        commands = _Commands(lambda m: None, ours, timeout_s=0.3, retries=2)
+        autopilot, wire = mc.Codec(1, 1), mc.Codec(0, 0)
+
+        def ack(target: tuple[int, int]) -> Any:
+            msg = autopilot.mav.command_ack_encode(SET_MODE, mav.MAV_RESULT_ACCEPTED, 0, 0, *target)
+            (decoded,) = wire.feed(autopilot.encode(msg))
+            return decoded
+
+        pending = asyncio.ensure_future(commands.run((77, 1), SET_MODE, FLAG, HOLD))
+        await asyncio.sleep(0.05)
+        # WHEN the autopilot answers a ground station's mode change (it names the GCS)
+        commands.on_ack(ack((250, 190)))
+        await asyncio.sleep(0.05)
+        # THEN ours is still waiting; an answer naming us (or no one: older autopilots) is ours
+        assert not pending.done()
+        commands.on_ack(ack((255, 190)))
+        assert await pending == mav.MAV_RESULT_ACCEPTED
+        again = asyncio.ensure_future(commands.run((77, 1), SET_MODE, FLAG, HOLD))
+        await asyncio.sleep(0.05)
+        commands.on_ack(ack((0, 0)))
+        assert await again == mav.MAV_RESULT_ACCEPTED
+
+    asyncio.run(body())

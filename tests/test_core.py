@@ -234,6 +234,88 @@ def test_recovery_waits_for_a_second_of_poses_after_the_gap_not_before_it() -> N
     assert asked_at[0] * PERIOD_S >= 1.0 - 1e-9  # a second after the stream came back
 
 
+def _failed_safe(rig: Rig) -> None:
+    """A few poses of guidance, then a stale-pose fail-safe, its mode request answered."""
+    for _ in range(5):
+        rig.pose()
+    rig.core.tick(rig.wall + 1.0)
+    rig.drain()
+    rig.core.failsafe_answered()
+
+
+def test_after_a_failsafe_a_pilot_who_took_the_vehicle_keeps_it() -> None:
+    # GIVEN --set-mode and after_failsafe: resume, a stale-pose fail-safe (HOLD asked for)
+    rig = engaged(Rig())
+    rig.core.may_engage = True
+    _failed_safe(rig)
+    # WHEN the pilot switches to MANUAL, and the pose is healthy for more than a second
+    rig.heartbeat(ARDUPILOT.manual_mode, armed=True)
+    actions = [a for _ in range(70) for a in rig.pose()]
+    # THEN no mode is asked for: the service says the pilot has it
+    assert [a for a in actions if isinstance(a, Command)] == []
+    assert any("the pilot has it" in s for s in said(actions, logging.WARNING))
+    # and guidance resumes when the pilot puts it in GUIDED again
+    engaged(rig)
+    assert setpoints(rig.pose())[0].step is not None
+
+
+@pytest.mark.parametrize("after", ["wait", "resume"])
+def test_with_failsafe_none_wait_waits_for_the_pilot_and_resume_does_not(after: str) -> None:
+    # GIVEN failsafe_mode NONE (no mode change asked for: the vehicle stays in GUIDED)
+    rig = engaged(Rig(("service.failsafe_mode=NONE", f"service.after_failsafe={after}")))
+    _failed_safe(rig)
+    # WHEN fresh poses come again, the vehicle still in GUIDED
+    guided = [sp for _ in range(25) for sp in setpoints(rig.pose()) if sp.step is not None]
+    # THEN resume: guidance resumes; wait: nothing until the pilot leaves GUIDED and comes back
+    assert bool(guided) is (after == "resume")
+    if after == "wait":
+        rig.heartbeat(ARDUPILOT.manual_mode, armed=True)
+        rig.pose()
+        engaged(rig)
+        assert setpoints(rig.pose())[0].step is not None
+
+
+def test_a_slow_loop_while_the_pilot_has_the_vehicle_asks_for_no_mode() -> None:
+    rig = engaged(Rig())
+    for _ in range(5):
+        rig.pose()
+    rig.heartbeat(ARDUPILOT.manual_mode, armed=True)
+    rig.pose()  # paused: the pilot has it
+    rig.drain()
+    rig.core.loop_delay(rig.scenario.mission.service.loop_delay_max_s + 0.1, rig.wall)
+    actions = rig.drain()
+    assert Command("failsafe") not in actions and setpoints(actions) == []
+
+
+def test_a_fault_stops_the_vehicle_asks_for_the_failsafe_and_ends_the_run() -> None:
+    rig = engaged(Rig())
+    for _ in range(5):
+        rig.pose()
+    rig.core.fault("ZeroDivisionError: a bug")
+    actions = rig.drain()
+    stops = setpoints(actions)
+    assert len(stops) == STOP_SETPOINTS and all(s.speed_m_s == 0.0 for s in stops)
+    assert Command("failsafe") in actions
+    assert any("GUIDANCE ERROR: ZeroDivisionError" in s for s in said(actions, logging.ERROR))
+    (finish,) = [a for a in actions if isinstance(a, Finish)]
+    assert "aborted" in finish.reason and rig.core.done
+
+
+def test_only_the_answers_to_our_own_timesync_requests_measure_the_loop() -> None:
+    rig = engaged(Rig())
+    rig.pose()
+    ours = int(rig.t_s * 1e9)
+    rig.tel.timesync_sent(ours)
+    m = rig.ap.mav
+    # another client's request answered on a shared link (3 s behind our clock): not ours
+    rig.feed(m.timesync_encode(int((rig.t_s + 3.0) * 1e9), ours - 3_000_000_000))
+    assert rig.tel.loop_delay_s is None
+    rig.feed(m.timesync_encode(ours + 40_000_000, ours))  # ours: 40 ms
+    assert rig.tel.loop_delay_s == pytest.approx(0.04)
+    rig.feed(m.timesync_encode(ours + 900_000_000, ours))  # the same answer again: read once
+    assert rig.tel.loop_delay_s == pytest.approx(0.04)
+
+
 def test_after_failsafe_abort_the_run_ends() -> None:
     rig = engaged(Rig(("service.after_failsafe=abort",)))
     rig.pose()

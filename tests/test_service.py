@@ -17,6 +17,7 @@ from pymavlink import mavutil
 from sitl_harness import (
     GUIDED,
     HOLD,
+    MANUAL,
     arm,
     circle_mission,
     cli,
@@ -151,6 +152,69 @@ def test_pilot_leaving_guided_pauses_setpoints_and_sigterm_stops_and_holds(tmp_p
     last = sent[-1]
     assert (last.vx, last.yaw_rate) == (0.0, 0.0)  # the last word is a stop
     assert (tmp_path / "e2e_circle_vf.csv").exists()
+
+
+def test_stopped_while_the_pilot_drives_it_the_vehicle_is_left_to_the_pilot(
+    tmp_path: Path,
+) -> None:
+    with sitl("--speedup", "2") as s, service(s.tcp(), tmp_path, "--arm", "--set-mode") as svc:
+        gcs = connect(s.tcp(), source_system=250)
+        until_moving(gcs)
+        # the pilot takes the vehicle (MANUAL), then the service is stopped (systemctl stop)
+        assert set_mode(gcs, MANUAL) == mav.MAV_RESULT_ACCEPTED
+        time.sleep(1.0)
+        code, err = stop(svc)
+        time.sleep(0.5)
+        mode, armed = heartbeat_mode(gcs)
+        gcs.close()
+    assert code == 0, err[-2000:]
+    assert (mode, armed) == (MANUAL, True)  # no HOLD asked for, not disarmed
+    assert "the vehicle is in MANUAL, not GUIDED: left as the pilot has it" in err
+
+
+def test_an_error_on_every_pose_stops_the_vehicle_and_ends_the_run(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import asyncio
+
+    from vfmav import guidance, mission
+    from vfmav.demo import InProcessSitl, sitl_command
+    from vfmav.mavlink.link import endpoint
+    from vfmav.service import GuidanceService, Options
+
+    # GIVEN a law that fails on every step after 2 s of mission (a bug, a value it cannot take)
+    step = guidance.Guidance.step
+
+    def failing(self: Any, t: float, *args: Any, **kwargs: Any) -> Any:
+        if t > 2.0:
+            raise ZeroDivisionError("a bug in the law")
+        return step(self, t, *args, **kwargs)
+
+    monkeypatch.setattr(guidance.Guidance, "step", failing)
+    path = str(config("paper_line"))
+
+    async def run() -> tuple[GuidanceService, int]:
+        sitl, conn = await InProcessSitl.start(sitl_command(path, [], True, 1.0, []))
+        svc = GuidanceService(
+            guidance.build(mission.load(path)),
+            endpoint(conn),
+            Options(autopilot="ardupilot", arm=True, set_mode=True),
+        )
+        try:
+            await asyncio.wait_for(svc.run(), 60.0)
+            return svc, sitl.server.ap.mode
+        finally:
+            await sitl.stop()
+
+    with caplog.at_level("ERROR"):
+        svc, mode = asyncio.run(run())
+    # THEN the poses left unanswered for longer than a stale pose: a stop, HOLD, the run ends
+    assert svc.exit_reason.startswith("guidance error") and "aborted" in svc.exit_reason
+    assert "ZeroDivisionError: a bug in the law" in svc.exit_reason
+    assert svc.core.counters.stale_stops == 1 and mode == HOLD
+    assert svc.core.mission_t == pytest.approx(2.0, abs=0.05)  # the last step guided
+    # the error said with its traceback once, then counted, not once a pose
+    assert 1 <= len([r for r in caplog.records if r.exc_info]) <= 2
 
 
 def test_stale_pose_stops_the_vehicle_and_asks_for_hold(tmp_path: Path) -> None:

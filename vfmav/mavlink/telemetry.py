@@ -9,6 +9,7 @@ become the paper's point set (bearings clockwise, as MAVLink's) and expire when 
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 from dataclasses import dataclass, field
@@ -92,6 +93,8 @@ class Telemetry:
         self.restarted = False
         self.statustexts: list[str] = []
         self.loop_delay_s: float | None = None
+        self._timesyncs: collections.deque[int] = collections.deque(maxlen=8)
+        """The ``ts1`` of our recent TIMESYNC requests: only their answers are ours."""
 
     # -- identity ---------------------------------------------------------------------------
     def _from_autopilot(self, msg: Any) -> bool:
@@ -187,6 +190,10 @@ class Telemetry:
         self.counters.foreign[key] = n + 1
         return False
 
+    def timesync_sent(self, ts1: int) -> None:
+        """Our TIMESYNC request with this ``ts1`` went out: its answer will be read."""
+        self._timesyncs.append(ts1)
+
     # -- input ------------------------------------------------------------------------------
     def accept(self, msg: Any) -> Pose | None:
         """Take one message; return a Pose when it makes a fresh one."""
@@ -233,10 +240,13 @@ class Telemetry:
             t = self.pose.t_s if self.pose is not None else 0.0  # time_usec may be any clock
             self._points[("od", 0)] = (t, pts)
             self.scans += 1
-        elif kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 > 0:
+        elif kind == "TIMESYNC" and msg.tc1 != 0 and int(msg.ts1) in self._timesyncs:
             # our request carried the autopilot time of our newest pose (ns); the answer its
-            # clock when it arrived: the age of the loop, in the autopilot's own time
-            delay = (int(msg.tc1) - int(msg.ts1)) / 1e9
+            # clock when it arrived: the age of the loop, in the autopilot's own time (an
+            # answer to another client's request, on a shared link, is not ours to read)
+            ts1 = int(msg.ts1)
+            self._timesyncs.remove(ts1)
+            delay = (int(msg.tc1) - ts1) / 1e9
             if 0.0 <= delay < 60.0:
                 self.loop_delay_s = delay
         elif kind == "STATUSTEXT":

@@ -192,6 +192,10 @@ class ServiceCore:
         self.disorder_seen = 0
         # recovery after a fail-safe or a restart
         self.need_engage = False
+        self.engage_from: frozenset[int] | None = None
+        """After a fail-safe, the modes the vehicle may be in for the service to ask for the
+        guided mode again (the guided mode, the failsafe mode it asked for): any other is the
+        pilot's choice, and the pilot's choice stands (None: no such check, after a restart)."""
         self.reconfigure = False
         self.may_engage = False
         """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
@@ -235,6 +239,16 @@ class ServiceCore:
     def engaged(self) -> bool:
         """In the guided mode and armed: the vehicle takes setpoints."""
         return self.guided and self.tel.armed
+
+    @property
+    def steering(self) -> bool:
+        """Guidance answers each pose with its setpoint (not paused, not stopped)."""
+        return (
+            self.phase is Phase.ACTIVE
+            and self.latch is Latch.OFF
+            and self.paused_since is None
+            and not self.done
+        )
 
     @property
     def guided_name(self) -> str:
@@ -329,8 +343,11 @@ class ServiceCore:
         return self.last_pose_wall + self.wall_stale_s * 1.0001
 
     def loop_delay(self, delay_s: float, now: float) -> None:
-        """A TIMESYNC answer: the loop is ``delay_s`` old on the autopilot's clock."""
+        """A TIMESYNC answer: the loop is ``delay_s`` old on the autopilot's clock (while
+        guidance steers: not while the pilot has the vehicle)."""
         if self.phase is not Phase.ACTIVE or self.latch is not Latch.OFF:
+            return
+        if self.paused_since is not None:
             return
         svc = self.svc
         if delay_s > svc.loop_delay_max_s:
@@ -355,6 +372,7 @@ class ServiceCore:
         self.mission_t0 = None
         self.last_step_t = None
         self.paused_since = None
+        self.engage_from = None
         self.pose_times.clear()
         if self.guidance is not None:
             self.guidance.reset()
@@ -379,6 +397,15 @@ class ServiceCore:
         )
         self.need_engage = True
 
+    def fault(self, reason: str) -> None:
+        """The shell could not answer the poses (an error in the guidance, or sending) for
+        longer than a pose may be stale: stop as for a stale pose, and end the run."""
+        if self.done:
+            return
+        if self.phase in (Phase.READY, Phase.ACTIVE) and self.latch is Latch.OFF:
+            self._fail_safe(f"GUIDANCE ERROR: {reason}")
+        self._finish(f"guidance error ({reason}): mission aborted")
+
     def failsafe_answered(self) -> None:
         """The failsafe mode request is over (answered or timed out)."""
         after = self.svc.after_failsafe
@@ -386,6 +413,11 @@ class ServiceCore:
             self._finish("fail-safe stop: mission aborted (after_failsafe is abort)")
         elif after == "resume":
             self.need_engage = True
+            assert self.profile is not None
+            asked = self.profile.failsafe_mode(self.svc.failsafe_mode)
+            self.engage_from = frozenset(
+                m for m in (self.profile.guided_mode, asked) if m is not None
+            )
 
     def engage_failed(self) -> None:
         """An engage after a fail-safe or restart failed: try again when healthy."""
@@ -402,6 +434,22 @@ class ServiceCore:
         """After a fail-safe or a restart, once the pose has been fresh for a second, ask for
         the guided mode (and arming) again, if the user let us."""
         if not self.need_engage or not self.may_engage or self.latch is Latch.LATCHED:
+            return
+        if self.engaged and not self.reconfigure:  # guided and armed already: nothing to ask
+            self.need_engage = False
+            return
+        mode = self.tel.custom_mode
+        allowed = self.engage_from
+        if allowed is not None and mode is not None and mode not in allowed:
+            assert self.profile is not None
+            self.need_engage = False
+            self.engage_from = None
+            self._say(
+                logging.WARNING,
+                f"the vehicle was switched to {self.profile.mode_name(mode)} after the "
+                f"fail-safe: the pilot has it, and the service asks for no mode; guidance "
+                f"resumes when it is in {self.guided_name} again",
+            )
             return
         times = self.pose_times
         if len(times) < 2 or times[-1] - times[0] < RECOVER_HEALTHY_S:
@@ -547,8 +595,11 @@ class ServiceCore:
 
     def _fail_safe(self, reason: str) -> None:
         """Stop now, then the failsafe mode; no setpoint until the vehicle has left the
-        guided mode and come back (with failsafe NONE there is no mode change to wait for)."""
-        self.latch = Latch.RELEASED if self.svc.failsafe_mode == "NONE" else Latch.LATCHED
+        guided mode and come back (with failsafe NONE and ``after_failsafe: resume`` there is
+        no mode change to wait for: guidance resumes with the next fresh pose)."""
+        svc = self.svc
+        none_resume = svc.failsafe_mode == "NONE" and svc.after_failsafe == "resume"
+        self.latch = Latch.RELEASED if none_resume else Latch.LATCHED
         self.paused_since = self.tel.pose.t_s if self.tel.pose else None
         self.pose_times.clear()  # healthy again means a second of poses from now on
         self.counters.stale_stops += 1

@@ -44,6 +44,7 @@ from vfmav.mavlink.missions import MissionClient, MissionError
 from vfmav.mavlink.telemetry import Telemetry
 from vfmav.runlog import COLUMNS, RunLog
 from vfmav.service.core import (
+    WARN_EVERY_S,
     Action,
     Command,
     Finish,
@@ -203,6 +204,14 @@ class _Commands:
         self._locks: dict[int, asyncio.Lock] = {}
 
     def on_ack(self, msg: Any) -> None:
+        # an autopilot names whom it answers (MAVLink 2): another client's answer for a
+        # command of the same id (a GCS's mode change) is not ours; 0/0 is an older one's
+        mav_ = self.codec.mav
+        if msg.target_system not in (0, mav_.srcSystem) or msg.target_component not in (
+            0,
+            mav_.srcComponent,
+        ):
+            return
         fut = self.pending.get(int(msg.command))
         if fut is not None and not fut.done():
             fut.set_result(int(msg.result))
@@ -302,9 +311,13 @@ class GuidanceService:
         self.world = scenario.world
         self._wall_clock = time.monotonic
         self._heard = asyncio.Event()
+        """Set on each autopilot heartbeat (the procedures wait on it, not on a timer)."""
         self._origin = asyncio.Event()
         """Set when the autopilot's origin (GPS_GLOBAL_ORIGIN) is known."""
-        """Set on each autopilot heartbeat (the procedures wait on it, not on a timer)."""
+        self._failing_since: float | None = None
+        """Wall time of the first of the errors since the last setpoint sent (None: none)."""
+        self._errors = 0
+        self._error_said = -math.inf
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf
         self._failsafe_task: asyncio.Task[None] | None = None
@@ -373,8 +386,8 @@ class GuidanceService:
                 self._tlog(bytes(msg.get_msgbuf()))
             try:
                 self._on_message(msg, t_in)
-            except Exception:  # one bad message must not take the service down
-                log.exception("message %s not handled", msg.get_type())
+            except Exception as exc:  # one bad message must not take the service down
+                self._failed(f"message {msg.get_type()} not handled", exc)
 
     @property
     def target(self) -> tuple[int, int]:
@@ -441,12 +454,33 @@ class GuidanceService:
         for a in actions:
             try:
                 self._carry_out_one(a, t_in)
-            except Exception:  # a full disk must not swallow the fail-safe request after it
-                log.exception("carrying out %s failed", type(a).__name__)
+            except Exception as exc:  # a full disk must not swallow the fail-safe request after
+                self._failed(f"carrying out {type(a).__name__} failed", exc)
+
+    def _failed(self, what: str, exc: Exception) -> None:
+        """An error handling a message or carrying out an action: said with its traceback the
+        first time, then counted (once every few seconds). Errors with no setpoint sent between
+        them for longer than a pose may be stale leave the poses unanswered: a fail-safe stop,
+        and the run ends (the same error would come back with each pose)."""
+        now = self._wall_clock()
+        self._errors += 1
+        if now - self._error_said > WARN_EVERY_S:
+            self._error_said = now
+            log.error("%s (%d errors so far)", what, self._errors, exc_info=exc)
+        core = self.core
+        if not core.steering:
+            self._failing_since = None  # no setpoint is due: nothing is left unanswered
+            return
+        if self._failing_since is None:
+            self._failing_since = now
+        if now - self._failing_since > core.wall_stale_s and not core.done:
+            core.fault(f"{what}: {type(exc).__name__}: {exc}")
+            self._carry_out()
 
     def _carry_out_one(self, a: Action, t_in: float | None) -> None:
         if isinstance(a, Setpoint):
             self._setpoint(a.speed_m_s, a.yaw_rate_rad_s)
+            self._failing_since = None
             if a.step is not None and a.state is not None:
                 now = time.perf_counter()
                 if t_in is not None:
@@ -459,6 +493,7 @@ class GuidanceService:
                 clearance = world.clearance(st.x_m, st.y_m) if world.obstacles else math.inf
                 self.log.append(a.t_s, st, a.step, clearance)
         elif isinstance(a, Timesync):
+            self.telemetry.timesync_sent(a.t_ns)
             self._send(self.codec.mav.timesync_encode(0, a.t_ns))
         elif isinstance(a, Say):
             log.log(a.level, "%s", a.text, extra={GCS_FLAG: True})
@@ -1084,8 +1119,22 @@ class GuidanceService:
         if self._timer is not None:
             self._timer.cancel()
             self._timer, self._timer_at = None, math.inf
-        controlling = self.core.phase in (Phase.ACTIVE, Phase.READY)
-        if controlling and self.telemetry.system is not None:
+        core = self.core
+        controlling = (
+            core.phase in (Phase.ACTIVE, Phase.READY) and self.telemetry.system is not None
+        )
+        if controlling and not (core.guided or mav.MAV_CMD_DO_SET_MODE in self.commands.pending):
+            # the pilot has the vehicle (a mode of their choice): no stop, no mode asked for
+            mode = self.telemetry.custom_mode
+            log.info(
+                "the vehicle is in %s, not %s: left as the pilot has it",
+                "an unknown mode"
+                if self.profile is None or mode is None
+                else self.profile.mode_name(mode),
+                core.guided_name,
+            )
+            controlling = False
+        if controlling:
             self._stop_setpoints()
             with contextlib.suppress(Exception):  # the failsafe mode; NONE asks for nothing
                 await asyncio.wait_for(self._failsafe(), 5.0)
