@@ -316,6 +316,21 @@ def test_only_the_answers_to_our_own_timesync_requests_measure_the_loop() -> Non
     assert rig.tel.loop_delay_s == pytest.approx(0.04)
 
 
+def test_the_origin_is_gps_global_origin_never_home_position() -> None:
+    rig = Rig()
+    m = rig.ap.mav
+    lat, lon = -353632610, 1491652300
+    # PX4 streams HOME_POSITION more often than GPS_GLOBAL_ORIGIN: it may come first
+    north = round(50.0 / 111_319.5 * 1e7)  # about 50 m north of the origin
+    rig.feed(m.home_position_encode(lat + north, lon, 0, 50.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0))
+    assert rig.tel.home is None  # not the origin the local positions are about
+    rig.feed(m.gps_global_origin_encode(lat, lon, 584_000))
+    assert rig.tel.home is not None
+    assert (rig.tel.home.lat_deg, rig.tel.home.lon_deg) == (lat / 1e7, lon / 1e7)
+    rig.feed(m.home_position_encode(lat + north, lon, 0, 50.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0))
+    assert rig.tel.home.lat_deg == lat / 1e7
+
+
 def test_after_failsafe_abort_the_run_ends() -> None:
     rig = engaged(Rig(("service.after_failsafe=abort",)))
     rig.pose()

@@ -194,6 +194,59 @@ def test_close_removes_the_reader_and_writer_and_closes_the_port(pty: tuple[int,
     asyncio.run(main())
 
 
+def test_a_port_that_hangs_up_is_opened_again_and_read_on(
+    tmp_path: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A USB autopilot rebooting: the port hangs up, and its device comes back (a
+    /dev/serial/by-id name, here a symlink, to a new pseudo-terminal)."""
+    first, first_slave = os.openpty()
+    link = tmp_path / "autopilot"
+    link.symlink_to(os.ttyname(first_slave))
+    os.close(first_slave)  # the endpoint's open is the only one
+
+    async def main() -> None:
+        ep = SerialEndpoint(parse(f"{link},57600"))
+        received: list[bytes] = []
+        await ep.open(lambda data, _peer: received.append(data))
+        os.write(first, b"before")
+        await asyncio.sleep(0.05)
+        loop, old_fd = asyncio.get_running_loop(), ep.port.fileno()
+        # WHEN the far side hangs up, and for a while nothing is there to open
+        os.close(first)
+        link.unlink()
+        await asyncio.sleep(0.5)
+        # (a reader left on a hung-up port is called without end: it spins)
+        reading_the_dead_port = loop.remove_reader(old_fd)
+        before = ep.frames_dropped
+        ep.send(frames(3)[1])  # while lost: not sent, counted
+        assert ep.frames_dropped == before + 1
+        second, second_slave = os.openpty()
+        tty.setraw(second)
+        link.symlink_to(os.ttyname(second_slave))
+        try:
+            deadline = time.monotonic() + 10.0
+            while ep._fd < 0 and time.monotonic() < deadline:
+                await asyncio.sleep(0.02)
+            os.write(second, b"after")
+            ep.send(frames(3)[2])
+            await asyncio.sleep(0.1)
+            ready, _, _ = select.select([second], [], [], 2.0)
+            far = os.read(second, 4096) if ready else b""
+        finally:
+            await ep.close()
+            os.close(second)
+            os.close(second_slave)
+        # THEN it waited without spinning, opened the port again, and reads and writes on it
+        assert not reading_the_dead_port
+        assert b"".join(received) == b"beforeafter"
+        assert far == frames(3)[2]
+
+    with caplog.at_level("INFO"):
+        asyncio.run(main())
+    text = caplog.text
+    assert "the port is lost; opening it again" in text and "the port is open again" in text
+
+
 # -- link budget ---------------------------------------------------------------------------
 def _signing() -> mc.Signing:
     return mc.Signing(bytes(range(32)))

@@ -334,6 +334,10 @@ class SerialEndpoint(Endpoint):
     setpoint, a stop among them, is the one that matters), and counted in
     :attr:`frames_dropped`. :meth:`close` waits up to 1 s
     for the queue to drain; what is still queued then counts as dropped.
+
+    A port that hangs up (end of file, an I/O error: a USB autopilot rebooting or unplugged)
+    is closed and opened again with backoff, as a TCP client reconnects; until then what is
+    sent counts as dropped.
     """
 
     def __init__(self, addr: Address) -> None:
@@ -357,6 +361,9 @@ class SerialEndpoint(Endpoint):
         self._writing = False  # a writer callback waits for the port
         self._warned_at = -math.inf
         self._dropped_warned = 0
+        self._on_data: OnData | None = None
+        self._reopen: asyncio.Task[None] | None = None
+        self._closed = False
 
     @property
     def capacity_bytes_per_s(self) -> float:  # type: ignore[override]  # read-only: the baud
@@ -368,7 +375,7 @@ class SerialEndpoint(Endpoint):
         """Bytes waiting for the port (the unwritten end of a frame begun included)."""
         return self._queued
 
-    async def open(self, on_data: OnData) -> None:
+    def _open_port(self) -> None:
         try:
             import serial
         except ImportError:
@@ -377,31 +384,73 @@ class SerialEndpoint(Endpoint):
             self.port = serial.Serial(self.addr.device, self.addr.baud, timeout=0, write_timeout=0)
         except (serial.SerialException, OSError) as exc:
             raise LinkError(f"{self.addr.device}: {exc}") from None
-        fd = self._fd = self.port.fileno()
-        os.set_blocking(fd, False)
-        peer: Peer = (self.description, 0)
+        self._fd = self.port.fileno()
+        os.set_blocking(self._fd, False)
 
-        def readable() -> None:
-            try:
-                data = os.read(fd, 4096)
-            except BlockingIOError:
-                return
-            except OSError as exc:  # the device is gone (unplugged): say so once, stop reading
-                log.error("%s: %s: no longer reading from it", self.description, exc)
-                if self._loop is not None:
-                    self._loop.remove_reader(fd)
-                return
-            if data:
-                on_data(data, peer)
-
+    async def open(self, on_data: OnData) -> None:
+        self._open_port()
+        self._on_data = on_data
         self._loop = asyncio.get_running_loop()
-        self._loop.add_reader(fd, readable)
+        self._loop.add_reader(self._fd, self._readable)
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self._fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:  # the device is gone (unplugged, rebooting)
+            self._lost(str(exc))
+            return
+        if not data:  # end of file: the line hung up
+            self._lost("hung up")
+            return
+        assert self._on_data is not None
+        self._on_data(data, (self.description, 0))
+
+    def _lost(self, why: str) -> None:
+        """The port failed: close it, and open it again with backoff until it comes back."""
+        if self._fd < 0:
+            return
+        log.error("%s: %s: the port is lost; opening it again", self.description, why)
+        self._detach()
+        with contextlib.suppress(Exception):
+            self.port.close()
+        assert self._loop is not None
+        self._reopen = self._loop.create_task(self._reopen_port())
+
+    async def _reopen_port(self) -> None:
+        delay = 0.1
+        while True:
+            await asyncio.sleep(delay)
+            try:
+                self._open_port()
+            except LinkError:
+                delay = min(delay * 2.0, RECONNECT_MAX_S)
+                continue
+            assert self._loop is not None
+            self._loop.add_reader(self._fd, self._readable)
+            log.info("%s: the port is open again", self.description)
+            return
+
+    def _detach(self) -> None:
+        """Stop reading and writing the port; what is queued counts as dropped."""
+        if self._loop is not None and self._fd >= 0:
+            self._loop.remove_reader(self._fd)
+            self._wait_writable(False)
+        lost = len(self._queue)
+        self._queue.clear()
+        self._queued = self._head_done = 0
+        self._fd = -1
+        if lost:
+            self._dropped(lost, "the port failed")
 
     def peers(self) -> list[Peer]:
         return [(self.description, 0)]
 
     def send(self, data: bytes, peer: Peer | None = None) -> None:
         if self._fd < 0:
+            if not self._closed and self.port is not None:  # lost: until it is open again
+                self._dropped(len(_frames(bytes(data))), "the port is lost")
             return
         queue = self._queue
         for frame in _frames(bytes(data)):
@@ -434,11 +483,7 @@ class SerialEndpoint(Endpoint):
             except BlockingIOError:
                 n = 0
             except OSError as exc:
-                lost = len(queue)
-                queue.clear()
-                self._queued = self._head_done = 0
-                self._wait_writable(False)
-                self._dropped(lost, f"write failed: {exc}")
+                self._lost(f"write failed: {exc}")
                 return
             self.bytes_sent += n
             self._queued -= n
@@ -476,20 +521,21 @@ class SerialEndpoint(Endpoint):
             self._dropped_warned = self.frames_dropped
 
     async def close(self) -> None:
-        if self.port is None:
+        if self.port is None or self._closed:
             return
+        self._closed = True
+        if self._reopen is not None:
+            self._reopen.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reopen
         deadline = time.monotonic() + CLOSE_DRAIN_S
         while self._writing and time.monotonic() < deadline:
             await asyncio.sleep(0.01)
-        if self._loop is not None:
-            self._loop.remove_reader(self._fd)
-            self._wait_writable(False)
         if self._queue:
             self.frames_dropped += len(self._queue)
             log.warning("%s: closed with %d frame(s) unsent", self.description, len(self._queue))
-        self._queue.clear()
-        self._queued = self._head_done = 0
-        self._fd = -1
+            self._queue.clear()
+        self._detach()
         self.port.close()
 
 

@@ -77,6 +77,8 @@ class Telemetry:
         self.armed = False
         self.heartbeats = 0
         self.home: Home | None = None
+        """The autopilot's origin (GPS_GLOBAL_ORIGIN): where its local NED's zero is. Not
+        HOME_POSITION, which is where it armed (metres away from the origin, often)."""
         self.pose: Pose | None = None
         self._attitude: tuple[float, float, float] | None = None  # (t_s, yaw, yaw rate)
         self._last_pos_t: float | None = None
@@ -221,11 +223,10 @@ class Telemetry:
             )
         elif kind == "LOCAL_POSITION_NED":
             return self._position(msg)
-        elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+        elif kind == "GPS_GLOBAL_ORIGIN":
             lat = msg.latitude
             lon = msg.longitude
-            if kind == "GPS_GLOBAL_ORIGIN" or self.home is None:
-                self.home = Home(mc.e7_to_deg(lat), mc.e7_to_deg(lon), msg.altitude / 1000.0)
+            self.home = Home(mc.e7_to_deg(lat), mc.e7_to_deg(lon), msg.altitude / 1000.0)
         elif kind == "DISTANCE_SENSOR":
             sector = mc.distance_sensor_sector(msg)
             if sector is not None:  # a sector that sees nothing clears what it saw
