@@ -386,6 +386,37 @@ def test_after_a_restart_with_resume_the_mission_clock_goes_on() -> None:
     assert rig.core.mission_t == pytest.approx(t_before, abs=1e-9)
 
 
+@pytest.mark.parametrize("anchor", ["origin", "start"])
+def test_a_restart_that_moved_the_origin_moves_the_mission_frame_with_it(anchor: str) -> None:
+    rig = engaged(Rig(("service.after_restart=resume", f"service.anchor={anchor}")))
+    m = rig.ap.mav
+
+    def state_at(north: float, east: float) -> Any:
+        rig.t_s += PERIOD_S
+        rig.wall += PERIOD_S
+        ms = mc.s_to_ms(rig.t_s)
+        rig.feed(m.attitude_encode(ms, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0))
+        rig.feed(m.local_position_ned_encode(ms, north, east, 0.0, 5.0, 0.0, 0.0))
+        assert rig.tel.pose is not None
+        rig.core.pose(rig.tel.pose, rig.wall)
+        (sp,) = setpoints(rig.drain())
+        assert sp.state is not None
+        return sp.state
+
+    for i in range(10):
+        before = state_at(12.0 + 0.1 * i, 3.0)
+    # GIVEN an autopilot that restarted with its new origin 30 m north and 5 m west of the old
+    rig.t_s = 0.5
+    rig.pose(advance=False)
+    rig.core.shift_origin(30.0, -5.0)
+    engaged(rig)  # in GUIDED and armed again
+    # WHEN the vehicle, where it was, reports its position about the new origin
+    after = state_at(12.9 - 30.0, 3.0 + 5.0)
+    # THEN the guidance sees it where it was in the mission
+    assert (after.x_m, after.y_m) == (pytest.approx(before.x_m), pytest.approx(before.y_m))
+    assert after.heading_rad == pytest.approx(before.heading_rad)
+
+
 def test_the_mission_ends_at_its_duration() -> None:
     rig = engaged(Rig(("sim.duration_s=0.5",)))
     finished = []

@@ -4,6 +4,8 @@ The rows are those of the README's faults table (benchmarks/faults_table.py prin
 
 from __future__ import annotations
 
+import itertools
+import math
 import signal
 import socket
 import sys
@@ -51,14 +53,31 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+HOME = (-35.363261, 149.165230)
+MOVED_M = 30.0
+"""The restarted autopilot's origin: this far north of the first (a vehicle's new origin is
+where it is at its first fix after the restart)."""
+
+
 @pytest.mark.parametrize("after", ["abort", "resume"])
 def test_autopilot_restart_mid_mission(tmp_path: Path, after: str) -> None:
     port = free_port()
     mission = tmp_path / "m.yaml"
     mission.write_text(circle_mission("restart_circle", f"after_restart: {after}"))
     endpoint = (f"tcpin:127.0.0.1:{port}",)
-    with sitl("--speedup", "4", endpoints=endpoint) as first:
-        svc = cli_process("run", str(mission), "--connect", first.tcp(), "--arm", "--set-mode")
+    lat, lon = HOME
+    moved = f"{lat + MOVED_M / 111_320.0:.9f},{lon},584"
+    with sitl("--speedup", "4", f"--home={lat},{lon},584", endpoints=endpoint) as first:
+        svc = cli_process(
+            "run",
+            str(mission),
+            "--connect",
+            first.tcp(),
+            "--arm",
+            "--set-mode",
+            "--out",
+            str(tmp_path),
+        )
         try:
             gcs = connect(first.tcp(), source_system=250)
             end = time.monotonic() + 30
@@ -69,7 +88,7 @@ def test_autopilot_restart_mid_mission(tmp_path: Path, after: str) -> None:
             gcs.close()
             first.proc.send_signal(signal.SIGKILL)
             first.proc.wait()
-            with sitl("--speedup", "4", endpoints=endpoint) as second:
+            with sitl("--speedup", "4", f"--home={moved}", endpoints=endpoint) as second:
                 gcs = connect(second.tcp(), source_system=250)
                 if after == "abort":
                     _, err = svc.communicate(timeout=60)
@@ -89,6 +108,20 @@ def test_autopilot_restart_mid_mission(tmp_path: Path, after: str) -> None:
                     _, err = svc.communicate(timeout=30)
                     assert svc.returncode == 0
                     assert "AUTOPILOT RESTARTED" in err and "resumes" in err
+                    assert "with its origin 30.0 m away (N 30.0 E 0.0)" in err
+                    # where the restarted vehicle stood (its start, about the new origin) is
+                    # 30 m north of the first one's start in the mission: the first step after
+                    # the restart sees it there
+                    rows = [
+                        [float(v) for v in r.split(",")[1:3]]
+                        for r in (tmp_path / "restart_circle_vf.csv").read_text().splitlines()[1:]
+                    ]
+                    jumps = [b for a, b in itertools.pairwise(rows) if math.dist(a, b) > 5.0]
+                    assert len(jumps) == 1, jumps
+                    assert jumps[0] == [
+                        pytest.approx(MOVED_M, abs=0.5),
+                        pytest.approx(0.0, abs=0.5),
+                    ]
                 gcs.close()
         finally:
             if svc.poll() is None:

@@ -179,8 +179,10 @@ class ServiceCore:
         self.resume_at: float | None = None
         self.last_step_t: float | None = None
         self.frame: tuple[float, float, float, float, float, float, float] | None = None
-        """The anchor (``service.anchor: start``): the pose's position, the start's position,
-        the rotation from NED to the mission frame (rad) and its cosine and sine."""
+        """The autopilot's local NED to the mission frame: a point (``service.anchor: start``:
+        the pose's position) and where it goes (the start's position), the rotation (rad) and
+        its cosine and sine. None: the same frame (anchor origin, until a restart that moved
+        the origin: :meth:`shift_origin`)."""
         # the link
         self.last_pose_wall: float | None = None
         self.pose_times: collections.deque[float] = collections.deque()
@@ -405,6 +407,21 @@ class ServiceCore:
         if self.phase in (Phase.READY, Phase.ACTIVE) and self.latch is Latch.OFF:
             self._fail_safe(f"GUIDANCE ERROR: {reason}")
         self._finish(f"guidance error ({reason}): mission aborted")
+
+    def abort(self, reason: str) -> None:
+        """The run cannot go on safely: said, and it ends (exit 3); the shell stops the vehicle."""
+        self._say(logging.ERROR, f"{reason}: mission aborted")
+        self._finish(f"{reason}: mission aborted")
+
+    def shift_origin(self, north_m: float, east_m: float) -> None:
+        """The autopilot restarted with its origin this far from the old one (NED about the
+        old): its local positions, about the new origin, are shifted into the old frame before
+        the anchor's rotation and shift (the mission's frame follows the origin)."""
+        if self.frame is None:
+            self.frame = (-north_m, -east_m, 0.0, 0.0, 0.0, 1.0, 0.0)
+            return
+        px, py, sx, sy, rot, c, s = self.frame
+        self.frame = (px - north_m, py - east_m, sx, sy, rot, c, s)
 
     def failsafe_answered(self) -> None:
         """The failsafe mode request is over (answered or timed out)."""

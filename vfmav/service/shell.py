@@ -27,6 +27,7 @@ from typing import IO, Any
 
 from vfmav import metrics, planfile
 from vfmav import mission as mission_mod
+from vfmav.geo import to_ned
 from vfmav.guidance import Blocked, Scenario, build
 from vfmav.mavlink import budget
 from vfmav.mavlink import codec as mc
@@ -71,6 +72,8 @@ PARAM_TIMEOUT_S = 0.5
 PARAM_TRIES = 3
 ORIGIN_WAIT_S = 0.2
 """How long an asked-for GPS_GLOBAL_ORIGIN is waited for, each time it is asked (s)."""
+ORIGIN_MOVED_M = 0.01
+"""A restarted autopilot's origin further than this from the old one moves the mission."""
 KEEP_ROWS = 30_000
 """Run-log rows held in memory (10 minutes at 50 Hz): a run of hours keeps flat memory;
 under ``--out`` every row streams to the CSV as it comes."""
@@ -562,6 +565,8 @@ class GuidanceService:
         try:
             if reconfigure:
                 await self._configure(initial=False)
+                if not await self._origin_after_restart():
+                    return
             await self._engage()
         except (CommandError, ServiceError) as exc:
             log.error("could not resume: %s", exc)
@@ -793,8 +798,10 @@ class GuidanceService:
             await self._download_mission()
         if initial and self.mission.reference.waypoints_deg:
             await self._get_home()
-        elif initial and self.core.scenario.traffic is not None:
-            await self._origin_for_traffic()
+        elif initial and (
+            self.core.scenario.traffic is not None or self.mission.service.after_restart == "resume"
+        ):
+            await self._origin_if_any()
 
     async def _download_mission(self) -> None:
         """``reference.source: autopilot``: the autopilot's mission and fence, downloaded over
@@ -1000,12 +1007,52 @@ class GuidanceService:
             with contextlib.suppress(TimeoutError):  # the origin follows the command's answer
                 await asyncio.wait_for(self._origin.wait(), ORIGIN_WAIT_S)
 
-    async def _origin_for_traffic(self) -> None:
-        """Other vehicles' GLOBAL_POSITION_INT are placed about the autopilot's origin: ask for
-        it (a run goes on without; traffic heard is then not avoided, and the core says so)."""
+    async def _origin_if_any(self) -> None:
+        """Other vehicles' GLOBAL_POSITION_INT are placed about the autopilot's origin, and
+        after a restart the mission's frame follows the origin's move: ask for it (a run goes
+        on without; traffic heard is then not avoided, and the core says so)."""
         await self._request_origin(2)
         if self.telemetry.home is None:
-            log.info("the autopilot sent no GPS_GLOBAL_ORIGIN: other vehicles cannot be placed")
+            log.info(
+                "the autopilot sent no GPS_GLOBAL_ORIGIN: other vehicles cannot be placed, "
+                "nor a restart's new origin"
+            )
+
+    async def _origin_after_restart(self) -> bool:
+        """A restarted autopilot sets its origin anew (where the vehicle is at its first fix):
+        the local positions it sends are about that one. The mission's frame moves with it;
+        without the new origin the mission cannot be placed and the run ends (False)."""
+        tel = self.telemetry
+        old = tel.home
+        tel.home = None
+        await self._request_origin(5)
+        new = tel.home
+        if old is None or new is None:
+            if old is not None:
+                tel.home = old
+                self.core.abort(
+                    "AUTOPILOT RESTARTED and sent no GPS_GLOBAL_ORIGIN after it: the mission "
+                    "cannot be placed in its new local frame"
+                )
+                self._carry_out()
+                return False
+            log.warning(
+                "AUTOPILOT RESTARTED: its origin is unknown (no GPS_GLOBAL_ORIGIN %s): the "
+                "mission resumes in its new local frame, which may not be the old one",
+                "before the restart" if new is not None else "before or after the restart",
+            )
+            return True
+        north, east = to_ned(old, new.lat_deg, new.lon_deg)
+        if math.hypot(north, east) > ORIGIN_MOVED_M:
+            log.warning(
+                "AUTOPILOT RESTARTED with its origin %.1f m away (N %.1f E %.1f): the mission's "
+                "frame follows it",
+                math.hypot(north, east),
+                north,
+                east,
+            )
+            self.core.shift_origin(north, east)
+        return True
 
     async def _get_home(self) -> None:
         await self._request_origin(5)
