@@ -57,6 +57,7 @@ def waypoints(points: str, extra: str = "") -> str:
 
 
 TRIANGLE = "[[0, 0], [10, 0], [0, 10]]"
+DEG = "[[-35.3632, 149.1652], [-35.3628, 149.1652]]"
 
 # -- reference.file: a good .plan and .waypoints file, each row one mistake in them -----------
 LAT, LON = -35.363261, 149.165230  # sitl.home
@@ -969,6 +970,80 @@ ROWS = [
     ),
     Bad("set_without_value", BASE, "--set", "expected dotted.key=value", ("--set", "guidance.k")),
     Bad("set_bad_value", BASE, "guidance.k", "must be > 0 (got -2)", ("--set", "guidance.k=-2")),
+    # -- values that would let a vehicle do harm quietly, or could not be built ---------------
+    Bad(
+        "zero_safety_distance",  # the repulsion would be off, the run a success
+        BASE + "avoidance: {enabled: true, d_saf_m: 0}\n",
+        "avoidance.d_saf_m",
+        "must be > 0",
+    ),
+    Bad(
+        "scanner_shorter_than_the_safety_distance",
+        BASE + "avoidance: {enabled: true, d_saf_m: 5, scanner: {range_m: 1}}\n",
+        "avoidance.scanner.range_m",
+        "must be above avoidance.d_saf_m",
+    ),
+    Bad(
+        "degrees_anchored_at_the_start",  # the start's rotation would turn geographic points
+        ref("{mode: path, shape: waypoints, speed_m_s: 2, waypoints_deg: " + DEG + "}")
+        + "service: {anchor: start}\n",
+        "service.anchor",
+        "its positions are geographic",
+    ),
+    Bad(
+        "complex_power",
+        BASE,
+        "guidance.c",
+        "is not a real number",
+        ("--set", "guidance.c=(-8)**(1/3)"),
+    ),
+    Bad(
+        "complex_power_of_t",
+        yaw("(-1)**t"),
+        "reference.segments[0].yaw_rate_rad_s",
+        "is not a real number",
+    ),
+    Bad(
+        "path_of_a_billion_metres",  # a stray zero (or a latitude's sign)
+        waypoints("[[0, 0], [1e9, 0]]"),
+        "reference",
+        "more than 1,000,000",
+    ),
+    Bad(
+        "spacing_of_a_nanometre",
+        waypoints(TRIANGLE, ", spacing_m: 1e-9"),
+        "reference",
+        "more than 1,000,000",
+    ),
+    Bad("negative_seed", BASE, "sim.seed", "must be >= 0", ("--set", "sim.seed=-1")),
+    Bad("negative_sitl_seed", BASE, "sitl.seed", "must be >= 0", ("--set", "sitl.seed=-1")),
+    Bad(
+        "huge_integer",
+        BASE,
+        "guidance.k",
+        "too large a number",
+        ("--set", "guidance.k=" + "9" * 400),
+    ),
+    Bad(
+        "not_one_step",
+        BASE,
+        "sim.rate_hz",
+        "is not one step",
+        ("--set", "sim.rate_hz=0.001"),
+    ),
+    Bad(
+        "loop_warning_above_its_stop",
+        BASE + "service: {loop_delay_warn_s: 0.5, loop_delay_max_s: 0.25}\n",
+        "service.loop_delay_warn_s",
+        "is above loop_delay_max_s",
+    ),
+    Bad(
+        "zero_top_speed",
+        BASE + "vehicle: {limits: {speed_max_m_s: 0}}\n",
+        "vehicle.limits.speed_max_m_s",
+        "must be > 0",
+    ),
+    Bad("name_too_long", BASE + "name: " + "a" * 101 + "\n", "name", "1-100 characters"),
     *FILE_ROWS,
 ]
 
@@ -1064,3 +1139,83 @@ def load(tmp_path: Path, text: str, *overrides: str) -> mission.Mission:
 )
 def test_good_missions_still_load(tmp_path: Path, text: str) -> None:
     load(tmp_path, text)
+
+
+FLEET = "configs/fleet_head_on.yaml"
+
+
+@pytest.mark.parametrize(
+    ("args", "head", "words"),
+    [
+        (("sim", "bin.yaml"), "bin.yaml: ", "not UTF-8 text"),
+        (("fleet-demo", "bin.yaml"), "bin.yaml: ", "not UTF-8 text"),
+        (("sim", FLEET, "--set", "name=../escaped"), f"{FLEET}: name: ", "file name"),
+        (
+            ("sim", FLEET, "--set", "vehicles.0.name=a/b"),
+            f"{FLEET}: vehicles[0].name: ",
+            "file name",
+        ),
+        (("sim", FLEET, "--set", "duration_s=1e9"), f"{FLEET}: duration_s: ", "must be <= 1e+06"),
+        (
+            ("sim", "auto.yaml"),
+            "auto.yaml: vehicles[0].mission.reference.source: autopilot: ",
+            "no autopilot mission",
+        ),
+        (("demo", "configs/paper_line.yaml", "--speedup", "nan"), "--speedup nan: ", "finite"),
+        (("fleet-demo", FLEET, "--speedup", "inf"), "--speedup inf: ", "finite"),
+    ],
+    ids=[
+        "mission_not_utf8",
+        "fleet_not_utf8",
+        "fleet_name_a_path",
+        "vehicle_name_a_path",
+        "fleet_duration",
+        "fleet_vehicle_autopilot_mission",
+        "speedup_nan",
+        "fleet_speedup_inf",
+    ],
+)
+def test_bad_fleets_and_options_are_one_line_exit_2(
+    tmp_path: Path, args: tuple[str, ...], head: str, words: str
+) -> None:
+    (tmp_path / "bin.yaml").write_bytes(b"\xff\xfe")
+    (tmp_path / "auto.yaml").write_text(
+        "vehicles:\n  - {name: a, mission: {name: a, reference: {source: autopilot}}}\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    argv = [str(root / a) if a.startswith("configs/") else a for a in args]
+    r = subprocess.run(
+        [sys.executable, "-m", "vfmav.cli", *argv, "--out", "out"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    line = lines[0].replace(str(root) + "/", "")
+    assert line.startswith(f"vfmav: error: {head}"), line
+    assert words in line and r.returncode == 2, line
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_system_id_out_of_range_is_refused() -> None:
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfmav.cli",
+            "run",
+            "configs/paper_line.yaml",
+            "--connect",
+            "tcp:127.0.0.1:9",
+            "--target-system",
+            "300",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--target-system: a MAVLink system id is 1..255, got 300" in r.stderr

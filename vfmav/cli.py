@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path as FsPath
@@ -64,7 +65,7 @@ def create_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--target-system",
-        type=int,
+        type=_system_id,
         metavar="ID",
         help="the autopilot's system id (default: the first autopilot heard)",
     )
@@ -129,7 +130,7 @@ def create_parser() -> argparse.ArgumentParser:
     )
     i.add_argument("--connect", required=True, metavar="CONN", help="as for run")
     i.add_argument("--autopilot", choices=["ardupilot", "px4", "auto"], default="auto")
-    i.add_argument("--target-system", type=int, metavar="ID", help="as for run")
+    i.add_argument("--target-system", type=_system_id, metavar="ID", help="as for run")
     i.add_argument("--speed-low", type=float, default=2.0, metavar="M_S", help="first speed step")
     i.add_argument("--speed-high", type=float, default=3.0, metavar="M_S", help="second step")
     i.add_argument(
@@ -260,13 +261,24 @@ def load_mission(path: str, overrides: Sequence[str]) -> Any:
         raise UserError(f"{path}: reference: {exc}") from None
 
 
-def needs_no_autopilot_mission(scenario: Any, path: str, command: str) -> None:
+def needs_no_autopilot_mission(scenario: Any, path: str, command: str, where: str = "") -> None:
     """``reference.source: autopilot`` is a mission only an autopilot holds."""
     if scenario.mission.reference.source == "autopilot":
         raise UserError(
-            f"{path}: reference.source: autopilot: vfmav {command} has no autopilot mission to "
-            "download (upload it to the autopilot, or to vfmav-sitl, and fly it with vfmav run)"
+            f"{path}: {where}reference.source: autopilot: vfmav {command} has no autopilot "
+            "mission to download (upload it to the autopilot, or to vfmav-sitl, and fly it with "
+            "vfmav run)"
         )
+
+
+def _system_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number 1..255, got {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"a MAVLink system id is 1..255, got {value}")
+    return value
 
 
 def prepare_out(out: FsPath | None) -> FsPath | None:
@@ -328,6 +340,8 @@ def _sim_fleet(args: argparse.Namespace) -> int:
     from vfmav import fleetsim, plot
 
     fl = load_fleet(args.mission, args.overrides)
+    for i, v in enumerate(fl.vehicles):
+        needs_no_autopilot_mission(v, args.mission, "sim", f"vehicles[{i}].mission.")
     out = prepare_out(args.out)
     try:
         result = fleetsim.run(fl, args.law)
@@ -546,10 +560,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     overrides = _law_overrides(args)
     scenario = load_mission(args.mission, overrides)
     needs_no_autopilot_mission(scenario, args.mission, "demo")
-    out = prepare_out(args.out)
     speedup = args.speedup if args.speedup is not None else 1.0
-    if speedup <= 0:
-        raise UserError(f"--speedup {speedup}: must be > 0")
+    if not 0.0 < speedup < math.inf:
+        raise UserError(f"--speedup {speedup}: must be a finite number > 0")
     from sitl.faults import LinkFaults
 
     try:
@@ -558,6 +571,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise UserError(f"--link-faults {exc}") from None
     spec = faults.describe() if faults.any else ""
     signing = load_signing(args.signing_key)
+    out = prepare_out(args.out)
     try:
         result = _run_async(
             run_demo(
@@ -603,10 +617,10 @@ def cmd_fleet_demo(args: argparse.Namespace) -> int:
     from vfmav.service import ServiceError
 
     fl = load_fleet(args.fleet, args.overrides)
-    out = prepare_out(args.out)
     speedup = args.speedup if args.speedup is not None else 1.0
-    if speedup <= 0:
-        raise UserError(f"--speedup {speedup}: must be > 0")
+    if not 0.0 < speedup < math.inf:
+        raise UserError(f"--speedup {speedup}: must be a finite number > 0")
+    out = prepare_out(args.out)
     lockstep = args.speedup is None and not args.real_time
     from sitl.server import UserError as SitlUserError
     from vfmav.service.shell import LabelFilter

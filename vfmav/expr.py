@@ -26,12 +26,21 @@ _FUNCS: dict[str, Callable[[float], float]] = {
     "abs": abs,
 }
 _CONSTS = {"pi": math.pi}
+
+
+def _real_power(a: float, b: float) -> float:
+    r: float | complex = a**b
+    if isinstance(r, complex):  # a negative number to a fractional power
+        raise ValueError(f"({a:g}) ** {b:g} is not a real number")
+    return r
+
+
 _BINOPS: dict[type[ast.operator], Callable[[float, float], float]] = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,
     ast.Mult: lambda a, b: a * b,
     ast.Div: lambda a, b: a / b,
-    ast.Pow: lambda a, b: a**b,
+    ast.Pow: _real_power,
 }
 MAX_LENGTH = 500
 

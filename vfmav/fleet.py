@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 import yaml
 
+from vfmav import expr
 from vfmav import mission as mission_mod
 from vfmav.mission import Mission, MissionError
 
@@ -73,7 +74,7 @@ def is_fleet_file(path: str | Path) -> bool:
     """Whether the YAML file is a fleet file (a top-level ``vehicles`` list), not a mission."""
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError):
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
         return False
     return isinstance(data, Mapping) and isinstance(data.get("vehicles"), list)
 
@@ -83,6 +84,8 @@ def _read(path: str | Path, source: str) -> Any:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionError(source, "", f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError(source, "", f"not UTF-8 text (byte {exc.start})") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -132,12 +135,25 @@ def _fail(source: str, where: str, message: str) -> MissionError:
     return MissionError(source, where, message)
 
 
-def _number(source: str, data: Mapping[str, Any], key: str, default: float) -> float:
+def _number(
+    source: str, data: Mapping[str, Any], key: str, default: float, hi: float = math.inf
+) -> float:
     value = data.get(key, default)
+    if isinstance(value, str):  # as in a mission: 1e9, 2*60
+        try:
+            value = expr.constant(value)
+        except expr.ExpressionError as exc:
+            raise _fail(source, key, str(exc)) from None
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _fail(source, key, f"expected a number, got {type(value).__name__}")
-    if not (math.isfinite(value) and value > 0.0):
-        raise _fail(source, key, f"must be a finite number > 0 (got {value})")
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an integer too large for a float
+        finite = False
+    if not (finite and value > 0.0):
+        raise _fail(source, key, f"must be a finite number > 0 (got {str(value)[:20]})")
+    if value > hi:
+        raise _fail(source, key, f"must be <= {hi:g} (got {value:g})")
     return float(value)
 
 
@@ -154,11 +170,12 @@ def from_dict(
     description = data.get("description", "")
     if not isinstance(name, str) or not isinstance(description, str):
         raise _fail(source, "name" if not isinstance(name, str) else "description", "expected text")
+    mission_mod.check_file_name(name, "name", lambda where, msg: _fail(source, where, msg))
     endpoint = data.get("endpoint", "each")
     if endpoint not in ("each", "one"):
         raise _fail(source, "endpoint", f"must be one of each, one (got {endpoint!r})")
     body = _number(source, data, "body_radius_m", 0.5)
-    duration = _number(source, data, "duration_s", 60.0)
+    duration = _number(source, data, "duration_s", 60.0, hi=1e6)  # a mission's sim.duration_s
     defaults = data.get("defaults") or {}
     if not isinstance(defaults, Mapping):
         raise _fail(source, "defaults", "expected a mapping (a mission)")
@@ -186,6 +203,9 @@ def from_dict(
         vname = item.get("name", f"vehicle{i + 1}")
         if not isinstance(vname, str) or not vname:
             raise _fail(source, f"{where}.name", "expected text")
+        mission_mod.check_file_name(
+            vname, f"{where}.name", lambda where, msg: _fail(source, where, msg)
+        )
         if vname in names:
             raise _fail(source, f"{where}.name", f"{vname!r} is already a vehicle's name")
         sysid = item.get("sysid", i + 1)

@@ -14,7 +14,7 @@ import logging
 import math
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -125,7 +125,7 @@ class VehicleStartSpec:
 @dataclass(frozen=True)
 class LimitsSpec:
     speed_min_m_s: float = num(0.0, -1000.0, 1000.0)
-    speed_max_m_s: float = num(math.inf, 0.0, inf=True)
+    speed_max_m_s: float = num(math.inf, 0.0, inf=True, lo_open=True)
     yaw_rate_max_rad_s: float = num(math.inf, 0.0, lo_open=True, inf=True)
     accel_max_m_s2: float = num(math.inf, 0.0, lo_open=True, inf=True)
     turn_radius_min_m: float = num(0.0, 0.0, 1e4)
@@ -377,7 +377,7 @@ class AvoidanceSpec:
 
     enabled: bool = False
     k_o: float = num(10.0, 0.0, 1e6, lo_open=True)
-    d_saf_m: float = num(5.0, 0.0, 1e5)
+    d_saf_m: float = num(5.0, 0.0, 1e5, lo_open=True)
     scanner: ScannerSpec = ScannerSpec()
     width_m: float = num(1.5, 0.0, 1e3)
     stop_margin_m: float = num(1.0, 0.0, 1e3)
@@ -581,7 +581,10 @@ class _Loader:
             except expr.ExpressionError as exc:
                 raise self.fail(where, str(exc)) from None
         else:
-            x = float(value)
+            try:
+                x = float(value)
+            except OverflowError:
+                raise self.fail(where, f"too large a number ({str(value)[:12]}...)") from None
         if math.isnan(x):
             raise self.fail(where, "must be a number, not NaN")
         if math.isinf(x) and not (meta.get("inf") and x > 0):
@@ -705,6 +708,8 @@ def load(path: str | Path, overrides: Sequence[str] = ()) -> Mission:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionError(source, "", f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError(source, "", f"not UTF-8 text (byte {exc.start})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -908,18 +913,52 @@ def _with_file(
     return dataclasses.replace(m, reference=ref), tuple(notes)
 
 
+NAME_MAX = 100
+"""The longest mission (or vehicle) name: file names are made of it."""
+
+
+def check_file_name(name: str, where: str, fail: Callable[[str, str], Exception]) -> None:
+    """A name files are named after: no path in it, nothing a file system refuses."""
+    if (
+        not name
+        or name.startswith(".")
+        or len(name) > NAME_MAX
+        or any(ch in "/\\" or ord(ch) < 32 for ch in name)
+    ):
+        raise fail(
+            where,
+            f"must be usable as a file name (1-{NAME_MAX} characters, no / or \\, no control "
+            f"characters, not starting with .), got {name!r}",
+        )
+
+
 def _check(m: Mission, loader: _Loader) -> None:
     """Cross-field checks, each naming the field it is about."""
     from itertools import pairwise
 
     from vfmav import geo  # waypoints in degrees are projected as the offline build does
 
-    name = m.name
-    if not name or name.startswith(".") or any(ch in "/\\" or ord(ch) < 32 for ch in name):
+    check_file_name(m.name, "name", loader.fail)
+    for key, seed in (("sim.seed", m.sim.seed), ("sitl.seed", m.sitl.seed)):
+        if seed < 0:
+            raise loader.fail(key, f"must be >= 0 (got {seed})")
+    svc = m.service
+    if svc.loop_delay_warn_s > svc.loop_delay_max_s:
         raise loader.fail(
-            "name",
-            f"must be usable as a file name (not empty, no / or \\, no control characters, "
-            f"not starting with .), got {name!r}",
+            "service.loop_delay_warn_s",
+            f"is above loop_delay_max_s ({svc.loop_delay_warn_s:g} > "
+            f"{svc.loop_delay_max_s:g} s): the warning would never come before the stop",
+        )
+    if m.avoidance.enabled and m.avoidance.scanner.range_m <= m.avoidance.d_saf_m:
+        raise loader.fail(
+            "avoidance.scanner.range_m",
+            f"must be above avoidance.d_saf_m ({m.avoidance.scanner.range_m:g} <= "
+            f"{m.avoidance.d_saf_m:g} m): the repulsion acts only within the range it sees",
+        )
+    if m.sim.duration_s * m.sim.rate_hz < 1.0:
+        raise loader.fail(
+            "sim.rate_hz",
+            f"{m.sim.rate_hz:g} Hz over sim.duration_s {m.sim.duration_s:g} s is not one step",
         )
     if m.avoidance.detour_max_m > 0.0 and m.guidance.form == "paper":
         raise loader.fail(
@@ -982,6 +1021,11 @@ def _check(m: Mission, loader: _Loader) -> None:
                 )
         if ref.speed_m_s <= 0.0:
             raise loader.fail("reference.speed_m_s", "must be > 0 for a waypoint path")
+        if ref.waypoints_deg and m.service.anchor != "origin":
+            raise loader.fail(
+                "service.anchor",
+                "must be origin with reference.waypoints_deg: its positions are geographic",
+            )
         if ref.corner_radius_m > 0.0:  # a rounded corner is an arc at omega_r = v / radius
             h = m.sitl.home
             home = geo.Home(h.lat_deg, h.lon_deg, h.alt_m)

@@ -31,6 +31,20 @@ FloatArray = npt.NDArray[np.float64]
 TRAJECTORY_STEP_S = 0.005
 """Integration grid of trajectories (s)."""
 PATH_SPACING_M = 0.5
+MAX_PATH_VERTICES = 1_000_000
+"""The most vertices a path is built with (500 km at the default spacing): past it, a typo
+(a latitude's sign, a stray zero) rather than a mission, and the memory of a small computer."""
+
+
+def _check_size(length_m: float, spacing_m: float) -> None:
+    n = length_m / spacing_m
+    if not n <= MAX_PATH_VERTICES:  # NaN and inf too
+        raise ValueError(
+            f"the path is {length_m:.6g} m long: {n:.3g} vertices at spacing_m {spacing_m:g} m, "
+            f"more than {MAX_PATH_VERTICES:,} (a typo in a coordinate? else a larger spacing_m)"
+        )
+
+
 """Default arc-length spacing of path vertices (m)."""
 WINDOW_SEGMENTS = 4
 """Half-width of the closest-point search window (segments) around the last match."""
@@ -136,6 +150,7 @@ class Trajectory:
         s = np.concatenate([[0.0], np.cumsum(seg)])
         if s[-1] <= 0.0:
             raise ValueError("the trajectory has zero length")
+        _check_size(float(s[-1]), spacing_m)
         n = max(2, math.ceil(s[-1] / spacing_m) + 1)
         s_new = np.linspace(0.0, s[-1], n)
         speed = np.interp(s_new, s, v)
@@ -351,6 +366,13 @@ class PathCursor:
 def _sample_primitives(
     prims: Sequence[tuple[str, tuple[float, ...]]], speed_m_s: float, spacing_m: float
 ) -> Path:
+    _check_size(
+        sum(
+            math.hypot(p[2] - p[0], p[3] - p[1]) if kind == "line" else abs(p[4]) * p[2]
+            for kind, p in prims
+        ),
+        spacing_m,
+    )
     xs: list[float] = []
     ys: list[float] = []
     hs: list[float] = []
