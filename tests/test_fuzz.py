@@ -437,3 +437,13 @@ def test_obstacle_distance_with_non_finite_angles_gives_no_points(value: float) 
     for inc_f, offset in ((value, 0.0), (5.0, value)):
         msg = m.obstacle_distance_encode(0, 0, ok, 5, 20, 1000, inc_f, offset, 12)
         assert mc.obstacle_distance_points(msg) == []
+
+
+def test_obstacle_distance_with_a_negative_increment_steps_counter_clockwise() -> None:
+    m = mavlink2.MAVLink(None)
+    distances = [65535] * 72
+    distances[2] = 700  # the third bin: 10 degrees from the offset
+    for inc_f, bearing in ((5.0, 10.0), (-5.0, -10.0)):
+        msg = m.obstacle_distance_encode(0, 0, distances, 5, 20, 1000, inc_f, 0.0, 12)
+        ((r, b),) = mc.obstacle_distance_points(msg)
+        assert (r, b) == (pytest.approx(7.0), pytest.approx(math.radians(bearing)))

@@ -517,7 +517,8 @@ def obstacle_distance_points(msg: Message) -> list[tuple[float, float]]:
     """OBSTACLE_DISTANCE -> (range_m, bearing_rad) for every bin with a valid reading.
 
     Bin i is at ``angle_offset + i * increment`` degrees clockwise from the nose (body frame;
-    ``increment_f`` wins when non-zero). 0, readings outside [min, max] (max+1 = nothing
+    ``increment_f`` wins when non-zero; a negative one steps counter-clockwise, as ArduPilot
+    reads it). 0, readings outside [min, max] (max+1 = nothing
     seen) and UINT16_MAX (unknown) are not points; a non-finite increment or offset gives
     none. Only MAV_FRAME_BODY_FRD (and the legacy 0, which ArduPilot also reads as
     body-relative) are accepted; a north-aligned frame raises ValueError.
@@ -527,8 +528,8 @@ def obstacle_distance_points(msg: Message) -> list[tuple[float, float]]:
         raise ValueError(f"OBSTACLE_DISTANCE frame {frame} is not body-relative")
     inc = float(msg.increment_f) if msg.increment_f else float(msg.increment)
     offset = float(msg.angle_offset)
-    if not (inc > 0.0 and math.isfinite(inc) and math.isfinite(offset)):
-        return []  # NaN or infinite angles: no bearing can be trusted
+    if not (inc != 0.0 and math.isfinite(inc) and math.isfinite(offset)):
+        return []  # no step, NaN or infinite angles: no bearing can be trusted
     lo, hi = int(msg.min_distance), int(msg.max_distance)
     out = []
     for i, d in enumerate(msg.distances):
