@@ -290,6 +290,31 @@ def test_without_flags_it_waits_for_the_pilot_then_guides(tmp_path: Path) -> Non
     assert "waiting for the pilot to switch the vehicle to GUIDED and arm it" in err
 
 
+def test_a_vehicle_already_guided_is_not_taken_until_the_pilot_switches_it_back(
+    tmp_path: Path,
+) -> None:
+    # GIVEN a vehicle left in GUIDED and armed (a service restarted after a crash)
+    with sitl("--speedup", "2") as s:
+        gcs = connect(s.tcp(), source_system=250)
+        assert set_mode(gcs, GUIDED) == mav.MAV_RESULT_ACCEPTED
+        assert arm(gcs) == mav.MAV_RESULT_ACCEPTED
+        # WHEN the service starts without --set-mode
+        with service(s.tcp(), tmp_path) as svc:
+            time.sleep(4.0)
+            # THEN it does not drive it away
+            p = recv(gcs, "LOCAL_POSITION_NED")
+            assert p is not None and math.hypot(p.vx, p.vy) == 0.0
+            # until the pilot switches it out of GUIDED and back
+            assert set_mode(gcs, HOLD) == mav.MAV_RESULT_ACCEPTED
+            time.sleep(1.5)
+            assert set_mode(gcs, GUIDED) == mav.MAV_RESULT_ACCEPTED
+            until_moving(gcs)
+            code, err = stop(svc)
+        gcs.close()
+    assert code == 0, err[-2000:]
+    assert "is in GUIDED and armed already: the mission starts when the pilot switches" in err
+
+
 def test_bad_connection_string_is_one_line(tmp_path: Path) -> None:
     r = cli("run", str(config("paper_line")), "--connect", "bogus:1", timeout_s=60.0)
     assert r.returncode == 2

@@ -200,6 +200,13 @@ class ServiceCore:
         pilot's choice, and the pilot's choice stands (None: no such check, after a restart)."""
         self.reconfigure = False
         self.may_engage = False
+        self.takes_engaged = False
+        """``--set-mode``: a vehicle already in the guided mode and armed when guidance is ready
+        is the service's to guide. Without it, such a vehicle (a service restarted after a
+        crash, the vehicle left in GUIDED) is not taken until the pilot switches it out of the
+        guided mode and back: :attr:`hands_off` until then."""
+        self.hands_off = False
+        self.ready_seen = False
         """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
         self.nearest_m = math.inf
         self.gcs_t = -math.inf
@@ -231,6 +238,16 @@ class ServiceCore:
         if phase is not self.phase:
             self._say(logging.INFO, f"phase {phase.value}")
         self.phase = phase
+        if phase is Phase.READY and not self.ready_seen:
+            self.ready_seen = True
+            if self.engaged and not self.takes_engaged:
+                self.hands_off = True
+                self._say(
+                    logging.WARNING,
+                    f"the vehicle is in {self.guided_name} and armed already: the mission starts "
+                    f"when the pilot switches it out of {self.guided_name} and back (a service "
+                    "that starts does not take a vehicle on its own; --set-mode lets it)",
+                )
 
     @property
     def guided(self) -> bool:
@@ -280,6 +297,16 @@ class ServiceCore:
             return
         self._maybe_recover()
         active = self.engaged
+        if self.hands_off:
+            if active:
+                active = False
+            else:
+                self.hands_off = False
+                self._say(
+                    logging.INFO,
+                    f"the vehicle is out of {self.guided_name} or disarmed: the mission starts "
+                    f"when it is in {self.guided_name} and armed again",
+                )
         if self.latch is not Latch.OFF:
             if not active:
                 self.latch = Latch.RELEASED

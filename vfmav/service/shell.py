@@ -300,6 +300,7 @@ class GuidanceService:
         stale_s = options.stale_pose_s if options.stale_pose_s is not None else svc.stale_pose_s
         self.core = ServiceCore(scenario, self.telemetry, stale_s, options.time_scale)
         self.core.may_engage = options.set_mode or options.arm
+        self.core.takes_engaged = options.set_mode
         self.bearing_horizon_s = 0.0
         self.setpoint_form: SetpointForm = "yaw-rate"
         self.pose_rate_hz = svc.telemetry_rate_hz
