@@ -317,6 +317,12 @@ FILE_ROWS = [
     ),
     bad_wpl("wpl_no_items", wpl(), "", "no mission items after the header"),
     bad_wpl(
+        "wpl_a_waypoint_twice",  # the file's, not the mission's reference
+        wpl(WPL_HOME, WPL_SPEED, WPL_WP1, WPL_WP1.replace("2\t0", "3\t0", 1), WPL_WP2),
+        "",
+        "waypoints 0 and 1 coincide",
+    ),
+    bad_wpl(
         "wpl_eleven_columns",
         wpl(WPL_HOME, WPL_SPEED, WPL_WP1.rsplit("\t", 1)[0], WPL_WP2),
         "item 2",

@@ -557,7 +557,10 @@ def _check_polygon(loader: _Loader, where: str, vertices: Sequence[Sequence[floa
         for i in range(len(vertices))
     )
     if abs(area) < 1e-9:
-        raise loader.fail(where, "the vertices enclose no area (all on one line)")
+        raise loader.fail(
+            where,
+            "the vertices enclose no area (all on one line, or a figure eight whose halves cancel)",
+        )
 
 
 # -- the loader ----------------------------------------------------------------------------
@@ -871,6 +874,11 @@ def _with_file(
         raise loader.fail("reference.file", f"cannot read {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
         raise loader.fail("reference.file", str(exc)) from None
+    for i, (a, b) in enumerate(zip(plan.waypoints_deg, plan.waypoints_deg[1:], strict=False)):
+        if a == b:  # the path's builder would blame the mission's reference
+            raise MissionError(
+                str(path), "", f"waypoints {i} and {i + 1} coincide (at {a[0]:g}, {a[1]:g})"
+            )
     notes = list(plan.notes)
     if plan.speed_m_s is not None:
         speed = plan.speed_m_s
