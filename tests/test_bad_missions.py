@@ -1049,6 +1049,18 @@ ROWS = [
         "vehicle.limits.speed_max_m_s",
         "must be > 0",
     ),
+    Bad(
+        "start_inside_a_circle_obstacle",
+        BASE + "obstacles: [{circle: {centre_m: [1, 0], radius_m: 2}}]\n",
+        "obstacles[0].circle",
+        "the vehicle starts inside this obstacle",
+    ),
+    Bad(
+        "start_inside_a_polygon_obstacle",
+        BASE + "obstacles: [{polygon: {vertices_m: [[-1, -1], [1, -1], [1, 1], [-1, 1]]}}]\n",
+        "obstacles[0].polygon.vertices_m",
+        "the vehicle starts inside this obstacle",
+    ),
     Bad("name_too_long", BASE + "name: " + "a" * 101 + "\n", "name", "1-100 characters"),
     *FILE_ROWS,
 ]

@@ -1090,6 +1090,19 @@ def _check(m: Mission, loader: _Loader) -> None:
                 _check_polygon(loader, f"obstacles[{i}].{kind}.vertices_m", poly.vertices_m)
     s0 = m.vehicle.start
     for i, ob in enumerate(m.obstacles):
+        c = ob.circle
+        if c is not None and math.hypot(s0.x_m - c.centre_m[0], s0.y_m - c.centre_m[1]) < (
+            c.radius_m
+        ):
+            raise loader.fail(
+                f"obstacles[{i}].circle",
+                f"the vehicle starts inside this obstacle (at {s0.x_m:g}, {s0.y_m:g} m)",
+            )
+        if ob.polygon is not None and Polygon(ob.polygon.vertices_m).contains(s0.x_m, s0.y_m):
+            raise loader.fail(
+                f"obstacles[{i}].polygon.vertices_m",
+                f"the vehicle starts inside this obstacle (at {s0.x_m:g}, {s0.y_m:g} m)",
+            )
         if ob.inclusion is not None and not Polygon(ob.inclusion.vertices_m).contains(
             s0.x_m, s0.y_m
         ):
