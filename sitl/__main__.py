@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -26,7 +27,7 @@ from sitl.worldfile import load_world
 from vfmav.fleet import Fleet
 from vfmav.geo import Home
 from vfmav.mavlink import codec as mc
-from vfmav.mavlink.link import Endpoint, LinkError, endpoint
+from vfmav.mavlink.link import Endpoint, LinkError, endpoint, parse
 from vfmav.mavlink.signing import KeyFileError
 
 log = logging.getLogger("sitl")
@@ -114,6 +115,8 @@ def _home(text: str | None) -> tuple[Home | None, float | None]:
         values = [float(x) for x in parts]
     except ValueError:
         raise UserError(f"--home {text!r}: expected LAT,LON,ALT[,YAW_DEG] numbers") from None
+    if not all(math.isfinite(v) for v in values):
+        raise UserError(f"--home {text!r}: expected LAT,LON,ALT[,YAW_DEG] finite numbers")
     if len(values) not in (3, 4) or not (-90 <= values[0] <= 90 and -180 <= values[1] <= 180):
         raise UserError(f"--home {text!r}: expected LAT,LON,ALT[,YAW_DEG] in range")
     return Home(values[0], values[1], values[2]), values[3] if len(values) == 4 else None
@@ -122,9 +125,13 @@ def _home(text: str | None) -> tuple[Home | None, float | None]:
 def load(args: argparse.Namespace) -> Autopilot:
     from dataclasses import replace
 
+    from sitl.fleet import check_pacing
     from vfmav import mission as mission_mod
 
     path = args.mission or args.world
+    if args.overrides and not args.mission:
+        why = "a --world file takes no overrides" if args.world else "there is no mission file"
+        raise UserError(f"--set {args.overrides[0]}: --set needs --mission (or --fleet): {why}")
     try:
         if path is None:
             m = mission_mod.from_dict(
@@ -138,11 +145,17 @@ def load(args: argparse.Namespace) -> Autopilot:
         raise UserError(str(exc)) from None
     if args.fleet_base_port:
         raise UserError("--fleet-base-port is for --fleet")
+    for conn in args.endpoint:  # a bad address is said before the autopilot starts (and logs)
+        try:
+            parse(conn)
+        except LinkError as exc:
+            raise UserError(f"--endpoint {exc}") from None
     sysid = 1 if args.sysid is None else args.sysid
     if not 1 <= sysid <= 255:
         raise UserError(f"--sysid {sysid}: must be 1..255")
-    if args.speedup <= 0:
-        raise UserError(f"--speedup {args.speedup}: must be > 0")
+    check_pacing(args)  # a fleet's too (sitl.fleet.load_fleet)
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed {args.seed}: must be >= 0")
     home, yaw = _home(args.home)
     cfg = config_from(m, home, yaw, sysid, args.autopilot)
     if args.seed is not None:
@@ -178,6 +191,8 @@ async def open_server(args: argparse.Namespace, ap: Autopilot) -> SitlServer:
             await ep.open(server.on_data)
         except OSError as exc:
             raise UserError(f"--endpoint {ep.description}: {exc.strerror or exc}") from None
+        except LinkError as exc:  # a serial device that cannot be opened
+            raise UserError(f"--endpoint {exc}") from None
     return server
 
 

@@ -596,6 +596,18 @@ def build(
         raise UserError(f"{fleet.source}: {exc}") from None
 
 
+def check_pacing(args: argparse.Namespace) -> None:
+    """``--speedup``, ``--lockstep-timeout`` and ``--duration`` (None: no end): each a finite
+    number > 0; raises :class:`UserError`."""
+    for flag, value in (
+        ("--speedup", args.speedup),
+        ("--lockstep-timeout", args.lockstep_timeout),
+        ("--duration", args.duration),
+    ):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UserError(f"{flag} {value:g}: must be a finite number > 0")
+
+
 def load_fleet(args: argparse.Namespace) -> Fleet:
     """The fleet file of ``--fleet`` (with the ``--set`` overrides), checked against the other
     options; raises :class:`UserError`."""
@@ -605,8 +617,7 @@ def load_fleet(args: argparse.Namespace) -> Fleet:
     for attr, flag, why in NOT_FOR_FLEET:
         if getattr(args, attr, None) not in (None, "", []):
             raise UserError(f"{flag} cannot be used with --fleet ({why})")
-    if args.speedup <= 0:
-        raise UserError(f"--speedup {args.speedup}: must be > 0")
+    check_pacing(args)
     base = args.fleet_base_port
     try:
         fleet = fleet_mod.load(args.fleet, args.overrides)

@@ -18,7 +18,7 @@ import html
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +90,12 @@ def _below(key: str, limit: float) -> Callable[[dict[str, Any]], bool]:
     return lambda m: m.get(key) is not None and float(m[key]) < limit
 
 
+def _num(m: dict[str, Any], key: str) -> float:
+    """A metric, NaN when it is missing or null."""
+    v = m.get(key)
+    return math.nan if v is None else float(v)
+
+
 CLAIMS: dict[str, tuple[Claim, ...]] = {
     "paper_line": (
         Claim(
@@ -134,9 +140,9 @@ CLAIMS: dict[str, tuple[Claim, ...]] = {
             "Sec. 4.3: the vehicle passes the obstacle on the side of the smaller angle of view, "
             "never inside it, and regains the curve.",
             lambda m: (
-                f"least clearance {m.get('min_obstacle_clearance_m', float('nan')):.3g} m, "
+                f"least clearance {_num(m, 'min_obstacle_clearance_m'):.3g} m, "
                 f"{m.get('collisions', '-')} collisions, final error "
-                f"{m.get('final_tracking_error_m', float('nan')):.3g} m"
+                f"{_num(m, 'final_tracking_error_m'):.3g} m"
             ),
             lambda m: m.get("collisions") == 0 and _below("final_tracking_error_m", 1.0)(m),
         ),
@@ -152,20 +158,116 @@ class Run:
     scene: dict[str, Any]
     metrics: dict[str, Any]
     sensed: np.ndarray[Any, Any]  # (n, 3): t, x, y
+    obstacles: list[Obstacle] = field(default_factory=list)
 
 
-def _read_csv(path: Path) -> dict[str, np.ndarray[Any, Any]]:
-    with path.open(newline="", encoding="utf-8") as fh:
-        rows = list(csv.reader(fh))
+RUN_COLUMNS = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "heading_rad",
+    "speed_m_s",
+    "spring_x",
+    "spring_y",
+    "drag_x",
+    "drag_y",
+    "centripetal_x",
+    "centripetal_y",
+    "obstacle_lateral",
+    "cmd_speed_m_s",
+    "cmd_yaw_rate_rad_s",
+    "tracking_error_m",
+    "cross_track_m",
+)
+"""The columns of a run's CSV the figures draw (and ``ref_x_m``, ``ref_y_m`` for a scene
+without ``path_m``)."""
+SENSED_COLUMNS = ("t_s", "x_m", "y_m")
+NUMERIC_METRICS = (
+    "final_tracking_error_m",
+    "max_cross_track_m",
+    "min_obstacle_clearance_m",
+)
+"""The metrics the paper's claims compare: numbers (or null) when present."""
+
+
+def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray[Any, Any]]:
+    """The CSV's columns by name; ``columns`` must be among them."""
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except UnicodeDecodeError as exc:
+        raise ReportError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except csv.Error as exc:
+        raise ReportError(f"{path}: not a run's CSV ({exc})") from None
+    except OSError as exc:
+        raise ReportError(f"{path}: cannot read: {exc.strerror or exc}") from None
     if len(rows) < 2:
         raise ReportError(f"{path}: no rows")
     head = rows[0]
+    missing = [name for name in columns if name not in head]
+    if missing:
+        raise ReportError(f"{path}: no column {', '.join(missing)} in its header")
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != len(head):
+            raise ReportError(f"{path}: line {i}: {len(r)} cells, its header has {len(head)}")
     try:
         # an empty cell is an infinite value (no obstacle: clearance)
         data = np.array([[float(v) if v else math.inf for v in r] for r in rows[1:]], dtype=float)
     except ValueError as exc:
         raise ReportError(f"{path}: not a run's CSV ({exc})") from None
     return {name: data[:, i] for i, name in enumerate(head)}
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    """A JSON object (a run's scene or metrics)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ReportError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    except OSError as exc:
+        raise ReportError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _check_scene(path: Path, scene: dict[str, Any]) -> list[Obstacle]:
+    """Raise :class:`ReportError` for a scene the figures cannot draw; its obstacles."""
+    for key in ("mission", "law", "description"):
+        if scene.get(key) is not None and not isinstance(scene[key], str):
+            raise ReportError(f"{path}: {key}: expected a string")
+    points = scene.get("path_m")
+    if points is not None and points != []:
+        try:
+            shape = np.asarray(points, dtype=float).shape
+        except (TypeError, ValueError):
+            shape = ()
+        if not isinstance(points, list) or len(shape) != 2 or shape[1] != 2:
+            raise ReportError(f"{path}: path_m: expected a list of [x, y] points")
+    specs = scene.get("obstacles", [])
+    if not isinstance(specs, list):
+        raise ReportError(f"{path}: obstacles: expected a list")
+    out: list[Obstacle] = []
+    for i, spec in enumerate(specs):
+        try:
+            obstacle = _obstacle(spec)
+        except (KeyError, TypeError, ValueError, IndexError):
+            raise ReportError(
+                f"{path}: obstacles.{i}: expected a circle (centre_m, radius_m), polygon or "
+                "inclusion (vertices_m)"
+            ) from None
+        if obstacle is not None:
+            out.append(obstacle)
+    return out
+
+
+def _check_metrics(path: Path, metrics: dict[str, Any]) -> None:
+    for key in NUMERIC_METRICS:
+        v = metrics.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+            raise ReportError(f"{path}: {key}: expected a number, got {v!r}")
 
 
 def runs_in(folder: Path) -> list[Run]:
@@ -178,20 +280,18 @@ def runs_in(folder: Path) -> list[Run]:
         run_csv = folder / f"{stem}.csv"
         if not run_csv.is_file():
             raise ReportError(f"{scene_file}: its run {run_csv.name} is missing")
-        try:
-            scene = json.loads(scene_file.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise ReportError(f"{scene_file}: not JSON ({exc.msg}, line {exc.lineno})") from None
+        scene = _read_json(scene_file)
+        obstacles = _check_scene(scene_file, scene)
         metrics_file = folder / f"{stem}.json"
-        metrics = (
-            json.loads(metrics_file.read_text(encoding="utf-8")) if metrics_file.is_file() else {}
-        )
+        metrics = _read_json(metrics_file) if metrics_file.is_file() else {}
+        _check_metrics(metrics_file, metrics)
         sensed_file = sensed_path(run_csv)
         sensed = np.zeros((0, 3))
         if sensed_file.is_file():
-            s = _read_csv(sensed_file)
+            s = _read_csv(sensed_file, SENSED_COLUMNS)
             sensed = np.column_stack([s["t_s"], s["x_m"], s["y_m"]])
-        out.append(Run(stem, _read_csv(run_csv), scene, metrics, sensed))
+        columns = RUN_COLUMNS if scene.get("path_m") else (*RUN_COLUMNS, "ref_x_m", "ref_y_m")
+        out.append(Run(stem, _read_csv(run_csv, columns), scene, metrics, sensed, obstacles))
     if not out:
         raise ReportError(
             f"{folder}: no run to report (a run's --out folder holds STEM.csv and STEM_scene.json)"
@@ -200,19 +300,19 @@ def runs_in(folder: Path) -> list[Run]:
 
 
 # -- the figures -------------------------------------------------------------------------------
-def _obstacles(scene: dict[str, Any]) -> list[Obstacle]:
+def _obstacle(o: dict[str, Any]) -> Obstacle | None:
+    """One of a scene's obstacles, None for a kind the report does not draw (KeyError,
+    TypeError, ValueError or IndexError: a damaged one)."""
     from vfmav.world import polygon_from
 
-    out: list[Obstacle] = []
-    for o in scene.get("obstacles", []):
-        if "circle" in o:
-            c = o["circle"]
-            out.append(Circle(c["centre_m"][0], c["centre_m"][1], c["radius_m"]))
-        elif "inclusion" in o:
-            out.append(Inclusion(polygon_from(o["inclusion"]["vertices_m"])))
-        elif "polygon" in o:
-            out.append(polygon_from(o["polygon"]["vertices_m"]))
-    return out
+    if "circle" in o:
+        c = o["circle"]
+        return Circle(float(c["centre_m"][0]), float(c["centre_m"][1]), float(c["radius_m"]))
+    if "inclusion" in o:
+        return Inclusion(polygon_from(o["inclusion"]["vertices_m"]))
+    if "polygon" in o:
+        return polygon_from(o["polygon"]["vertices_m"])
+    return None
 
 
 def _yaw_rate(t: np.ndarray[Any, Any], heading: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
@@ -248,7 +348,7 @@ def figures(run: Run, folder: Path) -> list[tuple[str, Path]]:
     ax.plot(path[:, 1], path[:, 0], color="0.6", lw=1.5, label="reference")
     ax.plot(c["y_m"], c["x_m"], color="C0", lw=1.2, label=f"vehicle ({run.scene.get('law')})")
     ax.plot(c["y_m"][:1], c["x_m"][:1], "o", color="C0")
-    draw_obstacles(ax, _obstacles(run.scene))
+    draw_obstacles(ax, run.obstacles)
     if len(run.sensed):
         ax.scatter(run.sensed[:, 2], run.sensed[:, 1], s=2, color="C1", label="sensed points")
     ax.set_xlabel("east y (m)")
@@ -354,7 +454,12 @@ td, th { border: 1px solid #ccc; padding: 2px 8px; text-align: left; }
 def write(folder: Path) -> Path:
     """``folder/report.html`` (and the PNGs beside it) for every run in ``folder``."""
     runs = runs_in(folder)
-    sections = [_section(r, figures(r, folder)) for r in runs]
+    try:
+        sections = [_section(r, figures(r, folder)) for r in runs]
+    except OSError as exc:
+        raise ReportError(
+            f"{exc.filename or folder}: cannot write: {exc.strerror or exc}"
+        ) from None
     page = (
         '<!DOCTYPE html><html><head><meta charset="utf-8"><title>vfmav report</title>'
         f"<style>{STYLE}</style></head><body><h1>vfmav report: {html.escape(folder.name)}</h1>"
@@ -362,5 +467,8 @@ def write(folder: Path) -> Path:
         + "</body></html>\n"
     )
     out = folder / "report.html"
-    out.write_text(page, encoding="utf-8")
+    try:
+        out.write_text(page, encoding="utf-8")
+    except OSError as exc:
+        raise ReportError(f"{out}: cannot write: {exc.strerror or exc}") from None
     return out

@@ -51,6 +51,7 @@ import collections
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -238,6 +239,11 @@ def default_grid(scenario: Scenario) -> Grid:
 def check_supported(scenario: Scenario) -> None:
     """Raise :class:`TuneError` for a mission the batch cannot fly as ``vfmav sim`` does."""
     m = scenario.mission
+    if m.reference.source == "autopilot":  # as vfmav sim says it (cli.needs_no_autopilot_mission)
+        raise TuneError(
+            f"{m.source}: reference.source: autopilot: vfmav tune has no autopilot mission to "
+            "download (upload it to the autopilot, or to vfmav-sitl, and fly it with vfmav run)"
+        )
     if scenario.params.law != "vf":
         raise TuneError(
             f"{m.source}: guidance.law: tune searches the vf law's gains (got {m.guidance.law})"
@@ -1448,6 +1454,8 @@ def _read_yaml(path: str) -> Any:
         text = FsPath(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise TuneError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise TuneError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -1549,7 +1557,11 @@ def write_plot(result: TuneResult, out: FsPath) -> None:
     cmap = plt.get_cmap("viridis").copy()
     cmap.set_bad("0.85")
     finite = peak[np.isfinite(peak)]
-    norm = LogNorm(vmin=float(finite.min()), vmax=float(finite.max())) if len(finite) else None
+    positive = finite[finite > 0.0]
+    norm = None  # a log scale needs positive peaks (one that starts on its path may have 0)
+    if len(positive):
+        peak = np.maximum(peak, float(positive.min()))  # a 0 peak drawn as the least one
+        norm = LogNorm(vmin=float(positive.min()), vmax=float(positive.max()))
     mesh = ax.pcolormesh(
         _edges(g.k, True), _edges(g.zeta, False), np.ma.masked_invalid(peak), cmap=cmap, norm=norm
     )
@@ -1693,6 +1705,31 @@ def _row(name: str, f: dict[str, Any]) -> str:
     )
 
 
+def _plot_file(args: argparse.Namespace, name: str) -> tuple[FsPath | None, str]:
+    """The file the map is written to (None: none), and why none is; raises
+    :class:`TuneError` for a ``--plot`` that names no image file."""
+    if args.no_plot:
+        return None, ""
+    from vfmav import plot
+
+    if not plot.available():
+        return None, "matplotlib is not installed: no plot (pip install 'vfmav[plot]')"
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    out = FsPath(args.plot) if args.plot else FsPath("out") / f"{name}_tune.png"
+    if not out.name.rstrip(".") or out.is_dir() or (args.plot or "").endswith(("/", os.sep)):
+        raise TuneError(f"--plot {args.plot}: a folder, not a file name (FILE.png)")
+    if not out.suffix:  # matplotlib adds one: name the file it writes
+        out = out.with_name(out.name.rstrip(".") + ".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if out.suffix[1:].lower() not in formats:
+        raise TuneError(
+            f"--plot {args.plot}: {out.suffix!r} is not an image format "
+            f"(known: {', '.join(sorted(formats))})"
+        )
+    return out, ""
+
+
 def main(args: argparse.Namespace) -> int:
     """``vfmav tune``: see the module text. Returns the exit status (1: nothing admissible);
     a user's mistake raises :class:`TuneError`."""
@@ -1706,6 +1743,7 @@ def main(args: argparse.Namespace) -> int:
     if write_to is not None and not write_to.parent.is_dir():
         raise TuneError(f"--write {args.write}: no such folder {str(write_to.parent)!r}")
     name = sc.mission.name
+    plot_to, plot_note = _plot_file(args, name)
     bar = _Bar(f"tune {name}: {grid.size + 1} sets") if sys.stderr.isatty() else None
     result = tune(sc, grid, args.margin, args.settle, bar)
     rules = _rules(result)
@@ -1722,20 +1760,13 @@ def main(args: argparse.Namespace) -> int:
         }
 
     plot_path: str | None = None
-    plot_note = ""
-    if not args.no_plot:
-        from vfmav import plot
-
-        if plot.available():
-            out = FsPath(args.plot) if args.plot else FsPath("out") / f"{name}_tune.png"
-            try:
-                out.parent.mkdir(parents=True, exist_ok=True)
-                write_plot(result, out)
-                plot_path = str(out)
-            except OSError as exc:
-                raise TuneError(f"--plot {out}: cannot write: {exc.strerror or exc}") from None
-        else:
-            plot_note = "matplotlib is not installed: no plot (pip install 'vfmav[plot]')"
+    if plot_to is not None:
+        try:
+            plot_to.parent.mkdir(parents=True, exist_ok=True)
+            write_plot(result, plot_to)
+            plot_path = str(plot_to)
+        except OSError as exc:
+            raise TuneError(f"--plot {plot_to}: cannot write: {exc.strerror or exc}") from None
 
     written: str | None = None
     if write_to is not None and best is not None and chosen is not None:

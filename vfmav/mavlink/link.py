@@ -59,6 +59,8 @@ def parse(conn: str) -> Address:
             rate = int(baud) if baud else 57600
         except ValueError:
             raise LinkError(f"{conn!r}: baud rate {baud!r} is not a number") from None
+        if rate <= 0:
+            raise LinkError(f"{conn!r}: baud rate {rate} must be a positive integer")
         return Address("serial", "", 0, device, rate)
     kind, sep, rest = text.partition(":")
     if not sep or kind not in ("tcp", "tcpin", "udpin", "udpout", "udp"):
