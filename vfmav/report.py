@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import csv
 import html
+import io
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -190,17 +191,22 @@ NUMERIC_METRICS = (
 """The metrics the paper's claims compare: numbers (or null) when present."""
 
 
-def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray[Any, Any]]:
-    """The CSV's columns by name; ``columns`` must be among them."""
+def _read_text(path: Path) -> str:
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
+        return path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise ReportError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    except csv.Error as exc:
-        raise ReportError(f"{path}: not a run's CSV ({exc})") from None
     except OSError as exc:
         raise ReportError(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
+def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray[Any, Any]]:
+    """The CSV's columns by name; ``columns`` must be among them."""
+    text = _read_text(path)
+    try:
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise ReportError(f"{path}: not a run's CSV ({exc})") from None
     if len(rows) < 2:
         raise ReportError(f"{path}: no rows")
     head = rows[0]
@@ -220,14 +226,11 @@ def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray[Any, A
 
 def _read_json(path: Path) -> dict[str, Any]:
     """A JSON object (a run's scene or metrics)."""
+    text = _read_text(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ReportError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ReportError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
-    except OSError as exc:
-        raise ReportError(f"{path}: cannot read: {exc.strerror or exc}") from None
     if not isinstance(data, dict):
         raise ReportError(f"{path}: expected a JSON object, got {type(data).__name__}")
     return data
