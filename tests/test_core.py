@@ -13,7 +13,8 @@ from conftest import config
 
 from vfmav.guidance import build
 from vfmav.mavlink import codec as mc
-from vfmav.mavlink.autopilot import ARDUPILOT, AutopilotLimits
+from vfmav.geo import Home
+from vfmav.mavlink.autopilot import ARDUPILOT, PX4, AutopilotLimits
 from vfmav.mavlink.telemetry import Telemetry
 from vfmav.mission import load
 from vfmav.service.core import (
@@ -310,8 +311,9 @@ def test_only_the_answers_to_our_own_timesync_requests_measure_the_loop() -> Non
     # another client's request answered on a shared link (3 s behind our clock): not ours
     rig.feed(m.timesync_encode(int((rig.t_s + 3.0) * 1e9), ours - 3_000_000_000))
     assert rig.tel.loop_delay_s is None
+    assert not rig.tel.delay_fresh
     rig.feed(m.timesync_encode(ours + 40_000_000, ours))  # ours: 40 ms
-    assert rig.tel.loop_delay_s == pytest.approx(0.04)
+    assert rig.tel.loop_delay_s == pytest.approx(0.04) and rig.tel.delay_fresh
     rig.feed(m.timesync_encode(ours + 900_000_000, ours))  # the same answer again: read once
     assert rig.tel.loop_delay_s == pytest.approx(0.04)
 
@@ -415,6 +417,40 @@ def test_a_restart_that_moved_the_origin_moves_the_mission_frame_with_it(anchor:
     # THEN the guidance sees it where it was in the mission
     assert (after.x_m, after.y_m) == (pytest.approx(before.x_m), pytest.approx(before.y_m))
     assert after.heading_rad == pytest.approx(before.heading_rad)
+
+
+def test_after_a_restart_no_guidance_until_the_new_origin_and_the_frame_follows_it() -> None:
+    # GIVEN a mission about a known origin, and an autopilot that restarts mid-mission
+    rig = engaged(Rig(("service.after_restart=resume",)))
+    lat, lon = -35.363261, 149.165230
+    rig.core.mission_origin = Home(lat, lon, 584.0)
+    for _ in range(10):
+        rig.pose()
+    rig.t_s = 0.5
+    actions = rig.pose(advance=False)
+    assert Command("origin") in actions and rig.tel.home is None
+    engaged(rig)
+    # WHEN poses come and the new origin is not known yet: no guidance
+    for _ in range(10):
+        assert all(sp.step is None for sp in setpoints(rig.pose()))
+    # THEN once the autopilot's new origin (30 m north) comes, on its own, the frame follows
+    m = rig.ap.mav
+    rig.feed(m.gps_global_origin_encode(round((lat + 30.0 / 111_319.5) * 1e7), round(lon * 1e7), 0))
+    rig.x = 4.9 - 30.0  # the vehicle at N 5 in the old frame is at N -25 about the new origin
+    actions = rig.pose()  # (a period on: 0.1 m on)
+    assert any("with its origin 30.0 m away" in t for t in said(actions, logging.WARNING))
+    (sp,) = setpoints(actions)
+    assert sp.state is not None and sp.state.x_m == pytest.approx(5.0, abs=0.05)
+
+
+def test_px4_still_in_offboard_after_a_failsafe_none_gets_a_stopped_stream() -> None:
+    rig = Rig(("service.failsafe_mode=NONE", "service.after_failsafe=wait"))
+    rig.core.profile = PX4
+    rig.heartbeat(PX4.guided_mode, armed=True)
+    _failed_safe(rig)
+    for _ in range(10):  # latched, still in OFFBOARD: a stream of stops (PX4 needs one)
+        (sp,) = setpoints(rig.pose())
+        assert (sp.speed_m_s, sp.yaw_rate_rad_s, sp.step) == (0.0, 0.0, None)
 
 
 def test_the_mission_ends_at_its_duration() -> None:

@@ -31,6 +31,7 @@ FloatArray = npt.NDArray[np.float64]
 TRAJECTORY_STEP_S = 0.005
 """Integration grid of trajectories (s)."""
 PATH_SPACING_M = 0.5
+"""Default arc-length spacing of path vertices (m)."""
 MAX_PATH_VERTICES = 1_000_000
 """The most vertices a path is built with (500 km at the default spacing): past it, a typo
 (a latitude's sign, a stray zero) rather than a mission, and the memory of a small computer."""
@@ -45,7 +46,6 @@ def _check_size(length_m: float, spacing_m: float) -> None:
         )
 
 
-"""Default arc-length spacing of path vertices (m)."""
 WINDOW_SEGMENTS = 4
 """Half-width of the closest-point search window (segments) around the last match."""
 

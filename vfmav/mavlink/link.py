@@ -384,10 +384,11 @@ class SerialEndpoint(Endpoint):
             raise LinkError("serial links need pyserial (pip install pyserial)") from None
         try:
             self.port = serial.Serial(self.addr.device, self.addr.baud, timeout=0, write_timeout=0)
+            fd = self.port.fileno()
+            os.set_blocking(fd, False)
         except (serial.SerialException, OSError) as exc:
             raise LinkError(f"{self.addr.device}: {exc}") from None
-        self._fd = self.port.fileno()
-        os.set_blocking(self._fd, False)
+        self._fd = fd
 
     async def open(self, on_data: OnData) -> None:
         self._open_port()
@@ -411,7 +412,7 @@ class SerialEndpoint(Endpoint):
 
     def _lost(self, why: str) -> None:
         """The port failed: close it, and open it again with backoff until it comes back."""
-        if self._fd < 0:
+        if self._fd < 0 or self._closed:
             return
         log.error("%s: %s: the port is lost; opening it again", self.description, why)
         self._detach()
@@ -422,7 +423,7 @@ class SerialEndpoint(Endpoint):
 
     async def _reopen_port(self) -> None:
         delay = 0.1
-        while True:
+        while not self._closed:
             await asyncio.sleep(delay)
             try:
                 self._open_port()

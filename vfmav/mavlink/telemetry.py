@@ -95,8 +95,11 @@ class Telemetry:
         self.restarted = False
         self.statustexts: list[str] = []
         self.loop_delay_s: float | None = None
-        self._timesyncs: collections.deque[int] = collections.deque(maxlen=8)
-        """The ``ts1`` of our recent TIMESYNC requests: only their answers are ours."""
+        self._timesyncs: collections.deque[int] = collections.deque(maxlen=16)
+        """The ``ts1`` of our recent TIMESYNC requests (one a second: longer than the longest
+        ``loop_delay_max_s``): only their answers are ours."""
+        self.delay_fresh = False
+        """:attr:`loop_delay_s` was just measured (by an answer to our own request)."""
 
     # -- identity ---------------------------------------------------------------------------
     def _from_autopilot(self, msg: Any) -> bool:
@@ -250,6 +253,7 @@ class Telemetry:
             delay = (int(msg.tc1) - ts1) / 1e9
             if 0.0 <= delay < 60.0:
                 self.loop_delay_s = delay
+                self.delay_fresh = True
         elif kind == "STATUSTEXT":
             text = str(msg.text)
             self.statustexts.append(text)

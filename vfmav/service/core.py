@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+from vfmav.geo import Home, to_ned
 from vfmav.guidance import AT_REST_M_S, Blocked, Guidance, Scenario, Step, reported_state
 from vfmav.law import CREEP_MAX_S, VehicleState
 from vfmav.mavlink.autopilot import AutopilotLimits, Profile
@@ -47,6 +48,8 @@ RECOVER_HEALTHY_S = 1.0
 """After a fail-safe or a restart the pose must have been fresh for this long (autopilot
 time) before the guided mode is asked for again."""
 WARN_EVERY_S = 5.0
+ORIGIN_MOVED_M = 0.01
+"""A restarted autopilot's origin further than this from the old one moves the mission."""
 TRAFFIC_QUIET_S = 2.0
 """A conflict with traffic is over (and said so) once its force has not pushed this long."""
 
@@ -94,9 +97,11 @@ class Command:
     """A transaction for the shell to run: ``failsafe`` (the failsafe mode; its answer comes
     back as :meth:`ServiceCore.failsafe_answered`), ``engage`` (the guided mode and arming
     again, after reconfiguring a restarted autopilot when ``reconfigure``), ``rates`` (ask
-    for the stream rates again), ``cancel`` (drop the commands meant for an old autopilot)."""
+    for the stream rates again), ``cancel`` (drop the commands meant for an old autopilot),
+    ``origin`` (ask a restarted autopilot for its new origin: :meth:`ServiceCore.origin_known`
+    when it comes)."""
 
-    kind: Literal["failsafe", "engage", "rates", "cancel"]
+    kind: Literal["failsafe", "engage", "rates", "cancel", "origin"]
     reconfigure: bool = False
 
 
@@ -200,6 +205,7 @@ class ServiceCore:
         pilot's choice, and the pilot's choice stands (None: no such check, after a restart)."""
         self.reconfigure = False
         self.may_engage = False
+        """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
         self.takes_engaged = False
         """``--set-mode``: a vehicle already in the guided mode and armed when guidance is ready
         is the service's to guide. Without it, such a vehicle (a service restarted after a
@@ -207,7 +213,14 @@ class ServiceCore:
         guided mode and back: :attr:`hands_off` until then."""
         self.hands_off = False
         self.ready_seen = False
-        """The user let the service ask for the mode or arming (``--set-mode`` / ``--arm``)."""
+        self.failsafe_asked: int | None = None
+        """The mode the last fail-safe asked for (None: none asked for)."""
+        self.mission_origin: Home | None = None
+        """The autopilot's origin the mission's frame is about (degree waypoints projected,
+        the frame shifted after a restart that moved it); None: not known."""
+        self.origin_pending = False
+        """An autopilot restarted with a mission origin known: no guidance until its new
+        origin is (the shell asks for it, then :meth:`origin_known`)."""
         self.nearest_m = math.inf
         self.gcs_t = -math.inf
         """Mission time of the last :class:`GcsValues`."""
@@ -297,6 +310,11 @@ class ServiceCore:
             return
         self._maybe_recover()
         active = self.engaged
+        if self.origin_pending:
+            if self.tel.home is not None:  # the new origin came (on its own or asked for)
+                self.origin_known(self.tel.home)
+            else:
+                active = False
         if self.hands_off:
             if active:
                 active = False
@@ -318,6 +336,8 @@ class ServiceCore:
                     "guidance resumes",
                 )
             else:
+                if self.profile is not None and self.profile.name == "px4":
+                    self._setpoint(0.0, 0.0)  # still in OFFBOARD (NONE): a stream, stopped
                 return
         if not active:
             if self.phase is Phase.ACTIVE and self.paused_since is None:
@@ -407,11 +427,9 @@ class ServiceCore:
             self.guidance.reset()
         if self.monitor is not None:
             self.monitor.reset()
-        if not started:
-            return
-        self.resume_at = self.mission_t
-        self.phase = Phase.READY
-        if self.svc.after_restart == "abort":
+        if started and self.svc.after_restart == "abort":
+            self.resume_at = self.mission_t
+            self.phase = Phase.READY
             self._say(
                 logging.ERROR,
                 "AUTOPILOT RESTARTED mid-mission (its clock went back): guidance stops; "
@@ -419,6 +437,23 @@ class ServiceCore:
             )
             self._finish("autopilot restarted: mission aborted")
             return
+        if self.mission_origin is not None:
+            # a restarted autopilot sets its origin anew (where the vehicle is at its first
+            # fix) and its local positions are about that one: none is guided until it is known
+            self.tel.home = None
+            self.origin_pending = True
+            self.actions.append(Command("origin"))
+        elif started:
+            self._say(
+                logging.WARNING,
+                "AUTOPILOT RESTARTED: its origin is unknown (no GPS_GLOBAL_ORIGIN before the "
+                "restart): the mission resumes in its new local frame, which may not be the old "
+                "one",
+            )
+        if not started:
+            return
+        self.resume_at = self.mission_t
+        self.phase = Phase.READY
         self._say(
             logging.ERROR,
             f"AUTOPILOT RESTARTED mid-mission: no setpoints until it is in {self.guided_name} "
@@ -439,6 +474,42 @@ class ServiceCore:
         """The run cannot go on safely: said, and it ends (exit 3); the shell stops the vehicle."""
         self._say(logging.ERROR, f"{reason}: mission aborted")
         self._finish(f"{reason}: mission aborted")
+
+    def origin_known(self, new: Home) -> None:
+        """A restarted autopilot's origin: the mission's frame follows its move."""
+        if not self.origin_pending:
+            return
+        self.origin_pending = False
+        old = self.mission_origin
+        assert old is not None
+        north, east = to_ned(old, new.lat_deg, new.lon_deg)
+        moved = math.hypot(north, east)
+        if moved > ORIGIN_MOVED_M:
+            self._say(
+                logging.WARNING,
+                f"AUTOPILOT RESTARTED with its origin {moved:.1f} m away (N {north:.1f} "
+                f"E {east:.1f}): the mission's frame follows it",
+            )
+            self.shift_origin(north, east)
+        self.mission_origin = new
+
+    def pilot_took_over(self) -> bool:
+        """After a fail-safe: the vehicle is in a mode of neither the service's choosing nor
+        the fail-safe's (the pilot's): said once, and no mode is asked for."""
+        mode = self.tel.custom_mode
+        allowed = self.engage_from
+        if allowed is None or mode is None or mode in allowed:
+            return False
+        assert self.profile is not None
+        self.need_engage = False
+        self.engage_from = None
+        self._say(
+            logging.WARNING,
+            f"the vehicle was switched to {self.profile.mode_name(mode)} after the fail-safe: "
+            f"the pilot has it, and the service asks for no mode; guidance resumes when it is "
+            f"in {self.guided_name} again",
+        )
+        return True
 
     def shift_origin(self, north_m: float, east_m: float) -> None:
         """The autopilot restarted with its origin this far from the old one (NED about the
@@ -482,18 +553,7 @@ class ServiceCore:
         if self.engaged and not self.reconfigure:  # guided and armed already: nothing to ask
             self.need_engage = False
             return
-        mode = self.tel.custom_mode
-        allowed = self.engage_from
-        if allowed is not None and mode is not None and mode not in allowed:
-            assert self.profile is not None
-            self.need_engage = False
-            self.engage_from = None
-            self._say(
-                logging.WARNING,
-                f"the vehicle was switched to {self.profile.mode_name(mode)} after the "
-                f"fail-safe: the pilot has it, and the service asks for no mode; guidance "
-                f"resumes when it is in {self.guided_name} again",
-            )
+        if self.pilot_took_over():
             return
         times = self.pose_times
         if len(times) < 2 or times[-1] - times[0] < RECOVER_HEALTHY_S:
@@ -644,6 +704,8 @@ class ServiceCore:
         svc = self.svc
         none_resume = svc.failsafe_mode == "NONE" and svc.after_failsafe == "resume"
         self.latch = Latch.RELEASED if none_resume else Latch.LATCHED
+        if self.profile is not None:
+            self.failsafe_asked = self.profile.failsafe_mode(svc.failsafe_mode)
         self.paused_since = self.tel.pose.t_s if self.tel.pose else None
         self.pose_times.clear()  # healthy again means a second of poses from now on
         self.counters.stale_stops += 1

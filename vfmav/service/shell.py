@@ -27,7 +27,6 @@ from typing import IO, Any
 
 from vfmav import metrics, planfile
 from vfmav import mission as mission_mod
-from vfmav.geo import to_ned
 from vfmav.guidance import Blocked, Scenario, build
 from vfmav.mavlink import budget
 from vfmav.mavlink import codec as mc
@@ -72,8 +71,11 @@ PARAM_TIMEOUT_S = 0.5
 PARAM_TRIES = 3
 ORIGIN_WAIT_S = 0.2
 """How long an asked-for GPS_GLOBAL_ORIGIN is waited for, each time it is asked (s)."""
-ORIGIN_MOVED_M = 0.01
-"""A restarted autopilot's origin further than this from the old one moves the mission."""
+GUIDED_SHOWS_S = 3.0
+"""After the autopilot accepted the guided mode, how long its heartbeat may take to show it."""
+ORIGIN_AFTER_RESTART_S = 30.0
+"""How long a restarted autopilot's new origin is asked for before the run ends (s)."""
+ORIGIN_RETRY_S = 1.0
 KEEP_ROWS = 30_000
 """Run-log rows held in memory (10 minutes at 50 Hz): a run of hours keeps flat memory;
 under ``--out`` every row streams to the CSV as it comes."""
@@ -322,11 +324,16 @@ class GuidanceService:
         """Wall time of the first of the errors since the last setpoint sent (None: none)."""
         self._errors = 0
         self._error_said = -math.inf
+        self._last_error_wall = -math.inf
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf
         self._failsafe_task: asyncio.Task[None] | None = None
         self._rates_task: asyncio.Task[None] | None = None
         self._recover_task: asyncio.Task[None] | None = None
+        self._origin_task: asyncio.Task[None] | None = None
+        self._guided_asked_wall = -math.inf
+        """When the autopilot accepted the guided mode from the service (its heartbeat shows
+        it up to a second later)."""
 
     # -- what the core knows, for callers ----------------------------------------------------
     @property
@@ -415,13 +422,17 @@ class GuidanceService:
             self._origin.set()
         if kind == "HEARTBEAT" and from_autopilot:
             self._heard.set()
+            if core.guided:  # the guided mode asked for shows: no longer only asked for
+                self._guided_asked_wall = -math.inf
         elif kind == "COMMAND_ACK" and from_autopilot:
             self.commands.on_ack(msg)
         elif kind == "PARAM_VALUE" and from_autopilot:
             self.params.on_value(msg)
         elif kind in MISSION_REPLIES and from_autopilot:
             self.missions.on_message(msg)
-        elif kind == "TIMESYNC" and tel.loop_delay_s is not None:
+        elif kind == "TIMESYNC" and tel.delay_fresh:  # an answer to our own request
+            tel.delay_fresh = False
+            assert tel.loop_delay_s is not None
             core.loop_delay(tel.loop_delay_s, self._wall_clock())
         if tel.restarted:
             tel.restarted = False
@@ -468,15 +479,19 @@ class GuidanceService:
         and the run ends (the same error would come back with each pose)."""
         now = self._wall_clock()
         self._errors += 1
-        if now - self._error_said > WARN_EVERY_S:
+        if self._errors == 1:
             self._error_said = now
-            log.error("%s (%d errors so far)", what, self._errors, exc_info=exc)
+            log.error("%s", what, exc_info=exc)  # its traceback, once
+        elif now - self._error_said > WARN_EVERY_S:
+            self._error_said = now
+            log.error("%s: %s: %s (%d errors so far)", what, type(exc).__name__, exc, self._errors)
         core = self.core
+        last, self._last_error_wall = self._last_error_wall, now
         if not core.steering:
             self._failing_since = None  # no setpoint is due: nothing is left unanswered
             return
-        if self._failing_since is None:
-            self._failing_since = now
+        if self._failing_since is None or now - last > core.wall_stale_s:
+            self._failing_since = now  # a new run of errors (not one of an old one)
         if now - self._failing_since > core.wall_stale_s and not core.done:
             core.fault(f"{what}: {type(exc).__name__}: {exc}")
             self._carry_out()
@@ -524,6 +539,10 @@ class GuidanceService:
         elif a.kind == "engage":
             self._cancel_resume()  # one resume at a time
             self._recover_task = asyncio.create_task(self._resume(a.reconfigure))
+        elif a.kind == "origin":
+            if self._origin_task is not None:
+                self._origin_task.cancel()
+            self._origin_task = asyncio.create_task(self._follow_origin())
 
     def _cancel_resume(self) -> None:
         if self._recover_task is not None and not self._recover_task.done():
@@ -566,8 +585,6 @@ class GuidanceService:
         try:
             if reconfigure:
                 await self._configure(initial=False)
-                if not await self._origin_after_restart():
-                    return
             await self._engage()
         except (CommandError, ServiceError) as exc:
             log.error("could not resume: %s", exc)
@@ -1013,47 +1030,33 @@ class GuidanceService:
         after a restart the mission's frame follows the origin's move: ask for it (a run goes
         on without; traffic heard is then not avoided, and the core says so)."""
         await self._request_origin(2)
+        self.core.mission_origin = self.telemetry.home
         if self.telemetry.home is None:
             log.info(
                 "the autopilot sent no GPS_GLOBAL_ORIGIN: other vehicles cannot be placed, "
                 "nor a restart's new origin"
             )
 
-    async def _origin_after_restart(self) -> bool:
-        """A restarted autopilot sets its origin anew (where the vehicle is at its first fix):
-        the local positions it sends are about that one. The mission's frame moves with it;
-        without the new origin the mission cannot be placed and the run ends (False)."""
-        tel = self.telemetry
-        old = tel.home
-        tel.home = None
-        await self._request_origin(5)
-        new = tel.home
-        if old is None or new is None:
-            if old is not None:
-                tel.home = old
-                self.core.abort(
-                    "AUTOPILOT RESTARTED and sent no GPS_GLOBAL_ORIGIN after it: the mission "
-                    "cannot be placed in its new local frame"
+    async def _follow_origin(self) -> None:
+        """A restarted autopilot's new origin, asked for until it comes (the core waits for it
+        before guiding again); none within :data:`ORIGIN_AFTER_RESTART_S` ends the run."""
+        tel, core = self.telemetry, self.core
+        deadline = self._wall_clock() + ORIGIN_AFTER_RESTART_S
+        while core.origin_pending:
+            if tel.home is not None:
+                core.origin_known(tel.home)
+            elif self._wall_clock() > deadline:
+                core.abort(
+                    "AUTOPILOT RESTARTED and sent no GPS_GLOBAL_ORIGIN within "
+                    f"{ORIGIN_AFTER_RESTART_S:g} s: the mission cannot be placed in its new "
+                    "local frame"
                 )
-                self._carry_out()
-                return False
-            log.warning(
-                "AUTOPILOT RESTARTED: its origin is unknown (no GPS_GLOBAL_ORIGIN %s): the "
-                "mission resumes in its new local frame, which may not be the old one",
-                "before the restart" if new is not None else "before or after the restart",
-            )
-            return True
-        north, east = to_ned(old, new.lat_deg, new.lon_deg)
-        if math.hypot(north, east) > ORIGIN_MOVED_M:
-            log.warning(
-                "AUTOPILOT RESTARTED with its origin %.1f m away (N %.1f E %.1f): the mission's "
-                "frame follows it",
-                math.hypot(north, east),
-                north,
-                east,
-            )
-            self.core.shift_origin(north, east)
-        return True
+            else:
+                await self._request_origin(1)
+                if tel.home is None:
+                    await asyncio.sleep(ORIGIN_RETRY_S)
+                continue
+            self._carry_out()
 
     async def _get_home(self) -> None:
         await self._request_origin(5)
@@ -1062,6 +1065,7 @@ class GuidanceService:
                 "the mission's waypoints are in degrees but the autopilot sent no GPS_GLOBAL_ORIGIN"
             )
         self.core.scenario = build(self.mission, self.telemetry.home)
+        self.core.mission_origin = self.telemetry.home
         log.info("waypoints projected about the autopilot's origin %s", self.telemetry.home)
 
     async def _engage(self) -> None:
@@ -1075,12 +1079,16 @@ class GuidanceService:
         # lockstep SITL's first pose after arming needs its reply
         self._enter(Phase.READY)
         if self.opt.set_mode and not self.guided:
+            if self.core.pilot_took_over():  # during the prestream: the pilot's choice stands
+                self._carry_out()
+                return
             log.info("asking for %s", p.mode_name(p.guided_mode))
             result = await self.commands.run(
                 self.target, mav.MAV_CMD_DO_SET_MODE, *p.set_mode_params(p.guided_mode)
             )
             if result != mav.MAV_RESULT_ACCEPTED:
                 raise ServiceError(f"the autopilot refused the guided mode (result {result})")
+            self._guided_asked_wall = self._wall_clock()
         if self.opt.arm and not tel.armed:
             log.info("arming")
             result = await self.commands.run(self.target, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
@@ -1161,7 +1169,7 @@ class GuidanceService:
             self._send(msg)
 
     async def _shutdown(self) -> None:
-        for task in (self._failsafe_task, self._rates_task, self._recover_task):
+        for task in (self._failsafe_task, self._rates_task, self._recover_task, self._origin_task):
             if task is not None and not task.done():
                 task.cancel()
         if self._timer is not None:
@@ -1171,9 +1179,18 @@ class GuidanceService:
         controlling = (
             core.phase in (Phase.ACTIVE, Phase.READY) and self.telemetry.system is not None
         )
-        if controlling and not (core.guided or mav.MAV_CMD_DO_SET_MODE in self.commands.pending):
+        mode = self.telemetry.custom_mode
+        ours = (
+            core.guided
+            or mav.MAV_CMD_DO_SET_MODE in self.commands.pending
+            or self._wall_clock() - self._guided_asked_wall < GUIDED_SHOWS_S
+            or (mode is not None and mode == core.failsafe_asked)  # the fail-safe's
+        )
+        if controlling and core.hands_off:
+            log.info("the vehicle was never taken: left as it is")
+            controlling = False
+        elif controlling and not ours:
             # the pilot has the vehicle (a mode of their choice): no stop, no mode asked for
-            mode = self.telemetry.custom_mode
             log.info(
                 "the vehicle is in %s, not %s: left as the pilot has it",
                 "an unknown mode"
