@@ -702,6 +702,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             autopilot=args.autopilot,
             target_system=args.target_system,
             signing=load_signing(args.signing_key),
+            take_engaged=True,  # run by hand for the vehicle the pilot put in GUIDED for it
         ),
         args.rate,
         args.wait,

@@ -169,6 +169,7 @@ class Options:
     setpoint_form: SetpointForm | None = None  # None: the autopilot profile's
     keep_rows: int | None = KEEP_ROWS  # run-log rows held in memory (None: all)
     label: str = ""  # put in front of this service's log lines (several in one process)
+    take_engaged: bool = False  # a vehicle already guided and armed is taken (as with set_mode)
 
 
 @dataclass
@@ -302,7 +303,7 @@ class GuidanceService:
         stale_s = options.stale_pose_s if options.stale_pose_s is not None else svc.stale_pose_s
         self.core = ServiceCore(scenario, self.telemetry, stale_s, options.time_scale)
         self.core.may_engage = options.set_mode or options.arm
-        self.core.takes_engaged = options.set_mode
+        self.core.takes_engaged = options.set_mode or options.take_engaged
         self.bearing_horizon_s = 0.0
         self.setpoint_form: SetpointForm = "yaw-rate"
         self.pose_rate_hz = svc.telemetry_rate_hz
