@@ -19,7 +19,7 @@ _PLACEHOLDER_REFERENCE = {"segments": [{"duration_s": 1.0, "speed_m_s": 1.0}]}
 def load_world(path: str | Path) -> mission.Mission:
     source = str(path)
     try:
-        data: Any = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        data: Any = mission.load_yaml(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
         raise mission.MissionError(source, "", f"cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:

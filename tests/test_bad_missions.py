@@ -1061,6 +1061,13 @@ ROWS = [
         "obstacles[0].polygon.vertices_m",
         "the vehicle starts inside this obstacle",
     ),
+    Bad("key_given_twice", BASE + "name: a\nname: b\n", "line 4", "key 'name' given twice"),
+    Bad(
+        "heading_in_degrees",
+        BASE + "vehicle: {start: {heading_rad: 90}}\n",
+        "vehicle.start.heading_rad",
+        "more than a turn: degrees?",
+    ),
     Bad("name_too_long", BASE + "name: " + "a" * 101 + "\n", "name", "1-100 characters"),
     *FILE_ROWS,
 ]

@@ -11,9 +11,9 @@ from typing import Any
 import pytest
 from conftest import config
 
+from vfmav.geo import Home
 from vfmav.guidance import build
 from vfmav.mavlink import codec as mc
-from vfmav.geo import Home
 from vfmav.mavlink.autopilot import ARDUPILOT, PX4, AutopilotLimits
 from vfmav.mavlink.telemetry import Telemetry
 from vfmav.mission import load

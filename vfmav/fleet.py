@@ -73,7 +73,7 @@ class Fleet:
 def is_fleet_file(path: str | Path) -> bool:
     """Whether the YAML file is a fleet file (a top-level ``vehicles`` list), not a mission."""
     try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        data = mission_mod.load_yaml(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError):
         return False
     return isinstance(data, Mapping) and isinstance(data.get("vehicles"), list)
@@ -87,7 +87,7 @@ def _read(path: str | Path, source: str) -> Any:
     except UnicodeDecodeError as exc:
         raise MissionError(source, "", f"not UTF-8 text (byte {exc.start})") from None
     try:
-        return yaml.safe_load(text)
+        return mission_mod.load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f"line {mark.line + 1}" if mark is not None else ""

@@ -682,6 +682,31 @@ class _Loader:
             raise self.fail(where, str(exc)) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, but a key given twice in one mapping is an error (YAML would keep
+    the last one without a word: a field set twice, one of them not flown)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                hash(key)
+            except TypeError:
+                continue  # the loader itself refuses an unhashable key, in its words
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} given twice", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(text: str) -> Any:
+    """A YAML document (safe, keys unique); raises :class:`yaml.YAMLError`."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: no arbitrary objects
+
+
 def set_dotted(data: dict[str, Any], dotted: str, raw: str) -> None:
     """Apply ``--set dotted.key=value``; the value is read as a YAML scalar."""
     try:
@@ -714,7 +739,7 @@ def load(path: str | Path, overrides: Sequence[str] = ()) -> Mission:
     except UnicodeDecodeError as exc:
         raise MissionError(source, "", f"not UTF-8 text (byte {exc.start})") from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f"line {mark.line + 1}" if mark is not None else ""
@@ -947,6 +972,14 @@ def _check(m: Mission, loader: _Loader) -> None:
     from vfmav import geo  # waypoints in degrees are projected as the offline build does
 
     check_file_name(m.name, "name", loader.fail)
+    for key, pose in (("reference.start", m.reference.start), ("vehicle.start", m.vehicle.start)):
+        turn = pose.heading_rad
+        if abs(turn) > 2.0 * math.pi + 1e-9:
+            raise loader.fail(
+                f"{key}.heading_rad",
+                f"{turn:g} rad is more than a turn: degrees? ({turn:g} degrees is "
+                f"{math.radians(turn):.4g} rad; write {turn:g}*pi/180)",
+            )
     for key, seed in (("sim.seed", m.sim.seed), ("sitl.seed", m.sitl.seed)):
         if seed < 0:
             raise loader.fail(key, f"must be >= 0 (got {seed})")

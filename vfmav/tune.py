@@ -1457,7 +1457,7 @@ def _read_yaml(path: str) -> Any:
     except UnicodeDecodeError as exc:
         raise TuneError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     try:
-        return yaml.safe_load(text)
+        return mission_mod.load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" line {mark.line + 1}:" if mark is not None else ""
