@@ -1068,6 +1068,13 @@ ROWS = [
         "vehicle.start.heading_rad",
         "more than a turn: degrees?",
     ),
+    Bad(
+        "set_a_negative_index",  # Python's last item: no place to name
+        BASE + "obstacles: [{circle: {centre_m: [50, 0], radius_m: 2}}]\n",
+        "obstacles.-1.circle.radius_m",
+        "cannot be set",
+        ("--set", "obstacles.-1.circle.radius_m=1"),
+    ),
     Bad("name_too_long", BASE + "name: " + "a" * 101 + "\n", "name", "1-100 characters"),
     *FILE_ROWS,
 ]
@@ -1181,6 +1188,7 @@ FLEET = "configs/fleet_head_on.yaml"
             "file name",
         ),
         (("sim", FLEET, "--set", "duration_s=1e9"), f"{FLEET}: duration_s: ", "must be <= 1e+06"),
+        (("sim", FLEET, "--set", "home.lat_deg=95"), f"{FLEET}: home.lat_deg: ", "-90..90"),
         (
             ("sim", "auto.yaml"),
             "auto.yaml: vehicles[0].mission.reference.source: autopilot: ",
@@ -1195,6 +1203,7 @@ FLEET = "configs/fleet_head_on.yaml"
         "fleet_name_a_path",
         "vehicle_name_a_path",
         "fleet_duration",
+        "fleet_home",
         "fleet_vehicle_autopilot_mission",
         "speedup_nan",
         "fleet_speedup_inf",

@@ -447,3 +447,22 @@ def test_obstacle_distance_with_a_negative_increment_steps_counter_clockwise() -
         msg = m.obstacle_distance_encode(0, 0, distances, 5, 20, 1000, inc_f, 0.0, 12)
         ((r, b),) = mc.obstacle_distance_points(msg)
         assert (r, b) == (pytest.approx(7.0), pytest.approx(math.radians(bearing)))
+
+
+def test_scans_in_a_frame_not_body_relative_are_said_once_then_counted(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    from vfmav.mavlink.telemetry import Telemetry
+
+    autopilot, wire = mc.Codec(1, 1), mc.Codec(0, 0)
+    tel = Telemetry()
+    m = autopilot.mav
+    (hb,) = wire.feed(autopilot.encode(m.heartbeat_encode(10, 3, 0, 0, 4)))
+    tel.accept(hb)
+    with caplog.at_level("WARNING"):
+        for _ in range(50):  # a scan of MAV_FRAME_LOCAL_NED (1): north-aligned, not read
+            msg = m.obstacle_distance_encode(0, 0, [500] * 72, 5, 20, 1000, 5.0, 0.0, 1)
+            (scan,) = wire.feed(autopilot.encode(msg))
+            tel.accept(scan)
+    said = [r for r in caplog.records if "OBSTACLE_DISTANCE frame 1" in r.getMessage()]
+    assert len(said) == 1 and tel.counters.scans_refused == 50

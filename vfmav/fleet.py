@@ -70,6 +70,10 @@ class Fleet:
     description: str = ""
 
 
+HOME_RANGES = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0), "alt_m": (-1000.0, 10000.0)}
+"""The fleet's ``home``: what each key may be (a mission's ``sitl.home`` takes the same)."""
+
+
 def is_fleet_file(path: str | Path) -> bool:
     """Whether the YAML file is a fleet file (a top-level ``vehicles`` list), not a mission."""
     try:
@@ -185,6 +189,13 @@ def from_dict(
     home = data.get("home")
     if home is not None and not isinstance(home, Mapping):
         raise _fail(source, "home", "expected a mapping (lat_deg, lon_deg, alt_m)")
+    for key, value in (home or {}).items():  # said here, not as the first vehicle's sitl.home
+        lo, hi = HOME_RANGES.get(key, (None, None))
+        if lo is None:
+            raise _fail(source, f"home.{key}", f"unknown key (known: {', '.join(HOME_RANGES)})")
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (ok and math.isfinite(value) and lo <= value <= hi):
+            raise _fail(source, f"home.{key}", f"must be a number within {lo:g}..{hi:g}")
     items = data.get("vehicles")
     if not isinstance(items, list) or not items:
         raise _fail(source, "vehicles", "expected a list of at least one vehicle")

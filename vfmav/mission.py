@@ -717,16 +717,24 @@ def set_dotted(data: dict[str, Any], dotted: str, raw: str) -> None:
     node: Any = data
     for part in parts[:-1]:
         if isinstance(node, list):
-            node = node[int(part)]
+            node = node[_index(part)]
             continue
         node = node.setdefault(part, {})
         if node is None:
             node = {}
     last = parts[-1]
     if isinstance(node, list):
-        node[int(last)] = value
+        node[_index(last)] = value
     else:
         node[last] = value
+
+
+def _index(part: str) -> int:
+    """A list's place in a dotted key: 0, 1, ... (not -1: Python's last is no place to name)."""
+    i = int(part)
+    if i < 0:
+        raise IndexError(part)
+    return i
 
 
 def load(path: str | Path, overrides: Sequence[str] = ()) -> Mission:

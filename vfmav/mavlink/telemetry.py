@@ -65,6 +65,8 @@ class TelemetryCounters:
     poses: int = 0
     traffic: int = 0
     """GLOBAL_POSITION_INT of other vehicles taken (:meth:`Telemetry.traffic`)."""
+    scans_refused: int = 0
+    """OBSTACLE_DISTANCE scans in a frame that is not body-relative (not read)."""
 
 
 class Telemetry:
@@ -238,8 +240,11 @@ class Telemetry:
         elif kind == "OBSTACLE_DISTANCE":
             try:
                 pts = mc.obstacle_distance_points(msg)
-            except ValueError as exc:
-                log.warning("%s", exc)
+            except ValueError as exc:  # a frame it cannot read: said the first time, counted
+                self.counters.scans_refused += 1
+                n = self.counters.scans_refused
+                if n == 1 or n % 500 == 0:
+                    log.warning("%s (%d such scans so far)", exc, n)
                 return None
             t = self.pose.t_s if self.pose is not None else 0.0  # time_usec may be any clock
             self._points[("od", 0)] = (t, pts)
